@@ -1,0 +1,1 @@
+"""headland: crop-row masks to rover missions."""

@@ -1,0 +1,48 @@
+"""Row spacing and row width of a mask, measured from the pixels alone (no labels)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+MIN_PERIOD_PX = 5.0  # below this the "rows" are pixel noise
+MAX_PERIOD_PX = 100.0  # above this it is the field's outline, not its rows
+
+
+def row_spacing_px(mask: np.ndarray) -> float:
+    """Distance between neighbouring row centrelines, px, from the strongest peak of the spectrum.
+
+    Parallel rows are a periodic pattern: the 2-D Fourier transform of the mask peaks at the
+    frequency whose period is the row spacing, whatever the rows' heading. Curved rows spread the
+    peak but keep it at the local spacing. NaN when the mask shows no periodic pattern.
+    """
+    rows = np.asarray(mask, np.float32)
+    if rows.sum() == 0:
+        return float("nan")
+    h, w = rows.shape
+    # A window keeps the field's outline from ringing over the whole spectrum.
+    window = np.outer(np.hanning(h), np.hanning(w)).astype(np.float32)
+    spectrum = np.abs(np.fft.rfft2((rows - rows.mean()) * window))
+    fy = np.fft.fftfreq(h)[:, None]
+    fx = np.fft.rfftfreq(w)[None, :]
+    freq = np.hypot(fy, fx)
+    band = (freq > 1 / MAX_PERIOD_PX) & (freq < 1 / MIN_PERIOD_PX)
+    if not band.any():
+        return float("nan")
+    spectrum = np.where(band, spectrum, 0)
+    peak = np.unravel_index(np.argmax(spectrum), spectrum.shape)
+    # Power-weighted mean frequency over the peak's 3x3 neighbourhood: sub-bin resolution.
+    i0, j0 = peak
+    ii = np.arange(i0 - 1, i0 + 2) % h
+    jj = np.clip(np.arange(j0 - 1, j0 + 2), 0, spectrum.shape[1] - 1)
+    power = spectrum[np.ix_(ii, jj)] ** 2
+    f = np.sum(power * freq[np.ix_(ii, jj)]) / np.sum(power)
+    return float(1 / f)
+
+
+def row_width_px(mask: np.ndarray) -> float:
+    """Mean width of the rows, px: row area over half the outline length (long thin shapes)."""
+    rows = np.asarray(mask, np.uint8)
+    contours, _ = cv2.findContours(rows, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    outline = sum(cv2.arcLength(c, True) for c in contours)
+    return float(2 * rows.sum() / outline) if outline else float("nan")

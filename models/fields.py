@@ -1,0 +1,254 @@
+"""Synthetic crop fields: occupancy masks of straight and curved rows with ground-truth waypoints.
+
+The recipe follows the ClusterWay generator (``shared/reference/model.md``): n rows at a random
+heading inside a field border, rows clipped or shortened, optionally bent into a Bezier curve,
+drawn as chains of small discs with holes, then a small zoom-out. Every random draw comes from one
+``numpy.random.Generator`` seeded per field, so a (seed, index) pair always gives the same field.
+
+Ground truth: for each pair of adjacent rows and each end of the field, the lane entry is the
+midpoint between the end of the shorter row and the nearest point of its neighbour. That gives
+N = 2(n - 1) waypoints, listed lane by lane as (start side, end side), labels 0 and 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from headland.edge.grid import cell_of
+
+GENERATOR_VERSION = "2"
+KINDS = ("straight", "curved", "mixed")
+
+
+@dataclass(frozen=True)
+class FieldConfig:
+    """Knobs of the generator; the defaults are the paper's constants except where noted."""
+
+    size: int = 800
+    border: int = 40
+    rows: tuple[int, int] = (10, 50)
+    min_spacing: float = 12.0
+    quad_border_prob: float = 0.75
+    min_quad_area: float = 0.4 * 720**2
+    min_end_distance: float = 10.0
+    curve_offset: int = 100
+    # Realism knobs (not in the paper). Real hand-drawn rows have ragged ends and some fields bend
+    # in an S. Disc radii drawn from 1..1.7 and rounded give rows 3.4 px wide (bench/generate.py),
+    # as the dev masks measure (3.1-3.4 px); the paper's 1..2 gives 3.9 px.
+    row_radius: tuple[float, float] = (1.0, 1.7)
+    end_jitter: float = 2.0
+    point_jitter: float = 0.3
+    s_curve_prob: float = 0.25
+    hole_prob: float = 0.001
+    hole_length: tuple[int, int] = (3, 6)
+    zoom: tuple[float, float] = (0.9, 1.0)
+
+
+@dataclass
+class Field:
+    """One synthetic field: the mask, the row centrelines and the labelled lane ends."""
+
+    mask: np.ndarray  # bool (H, W), True = crop row
+    rows: list[np.ndarray]  # centreline of each row, (M, 2) x, y px, start -> end, before holes
+    waypoints: np.ndarray  # (N, 2) x, y px
+    labels: np.ndarray  # (N,) 0 = start headland, 1 = end headland
+    curved: bool
+    spacing: float  # nominal inter-row distance, px
+    extra: dict = field(default_factory=dict)
+
+
+class _Rejected(Exception):
+    """The drawn geometry breaks a rule of the recipe; draw again."""
+
+
+def generate_field(seed: int, index: int = 0, kind: str = "mixed", cfg: FieldConfig = FieldConfig()) -> Field:
+    """Generate field number ``index`` of the series ``seed``; deterministic in both."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown field kind {kind!r}; expected one of {', '.join(KINDS)}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
+    curved = kind == "curved" or (kind == "mixed" and rng.random() < 0.5)
+    for _ in range(1000):
+        try:
+            return _draw(rng, curved, cfg)
+        except _Rejected:
+            continue
+    raise RuntimeError(f"no valid field after 1000 draws (seed {seed}, index {index})")
+
+
+def _draw(rng: np.random.Generator, curved: bool, cfg: FieldConfig) -> Field:
+    size = cfg.size
+    polygon = _field_border(rng, cfg)
+    centre = np.array([size / 2, size / 2])
+    heading = rng.uniform(0, np.pi)
+    along = np.array([np.cos(heading), np.sin(heading)])
+    across = np.array([-along[1], along[0]])
+
+    n = int(rng.integers(cfg.rows[0], cfg.rows[1] + 1))
+    half_width = min(_ray_to_polygon(centre, across, polygon), _ray_to_polygon(centre, -across, polygon))
+    q_max = 2 * (half_width - 5) / (n - 0.3)
+    if q_max <= cfg.min_spacing:
+        spacing = cfg.min_spacing
+        n = int(2 * (half_width - 5) / spacing + 0.3)
+        if n < 2:
+            raise _Rejected
+    else:
+        spacing = rng.uniform(cfg.min_spacing, q_max)
+    offsets = (np.arange(n) - (n - 1) / 2) * spacing + rng.uniform(-spacing / 5, spacing / 5, n)
+
+    # Where each row's line enters and leaves the field, in distance along the heading.
+    spans = np.array([_line_span(centre + t * across, along, polygon) for t in offsets])
+    mode = rng.choice(3, p=[0.3, 0.3, 0.4])
+    factor = rng.uniform(0.25, 1.0)
+    if mode == 1:  # shortened about their own middle: the headland follows a shrunken border
+        mid, half = spans.mean(1), (spans[:, 1] - spans[:, 0]) / 2 * factor
+        spans = np.stack([mid - half, mid + half], 1)
+    elif mode == 2:  # clipped: a straight headland across the rows
+        spans = np.clip(spans, -factor * 400, factor * 400)
+    spans = spans + rng.uniform(-cfg.end_jitter, cfg.end_jitter, spans.shape)
+    if np.any(spans[:, 1] - spans[:, 0] < 4 * cfg.min_end_distance):
+        raise _Rejected
+
+    starts = centre + offsets[:, None] * across + spans[:, :1] * along
+    ends = centre + offsets[:, None] * across + spans[:, 1:] * along
+    for side in (starts, ends):
+        if np.min(np.linalg.norm(np.diff(side, axis=0), axis=1)) < cfg.min_end_distance:
+            raise _Rejected
+
+    rows = _bent_rows(rng, starts, ends, polygon, cfg) if curved else None
+    if rows is None:
+        curved = False
+        rows = [_resample(np.stack([s, e])) for s, e in zip(starts, ends, strict=True)]
+
+    zoom = rng.uniform(*cfg.zoom)
+    shift = rng.uniform(0, (1 - zoom) * size, 2)
+    rows = [r * zoom + shift for r in rows]
+    rows = [r + rng.normal(0, cfg.point_jitter, r.shape) for r in rows]
+    waypoints, labels = lane_ends(rows)
+    if not np.all((waypoints >= 0) & (waypoints < size - 0.5)):
+        raise _Rejected
+    if len(np.unique(cell_of(waypoints), axis=0)) < len(waypoints):  # one waypoint per grid cell
+        raise _Rejected
+    mask = _rasterise(rng, rows, cfg)
+    return Field(mask, rows, waypoints, labels, curved, spacing * zoom)
+
+
+def lane_ends(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth waypoints of rows ordered across the field, each running start -> end.
+
+    At each end of a lane the shorter of its two rows decides where the lane begins: the waypoint
+    is the midpoint between that row's end and the nearest point of the other row.
+    """
+    points, labels = [], []
+    for a, b in zip(rows[:-1], rows[1:], strict=True):
+        for label, end in ((0, 0), (1, -1)):
+            inner, other = a, b
+            nearest = _nearest_index(other, inner[end])
+            if nearest in (0, len(other) - 1):  # the neighbour stops first: its end is the lane's
+                inner, other = b, a
+                nearest = _nearest_index(other, inner[end])
+            points.append((inner[end] + other[nearest]) / 2)
+            labels.append(label)
+    return np.array(points).reshape(-1, 2), np.array(labels, dtype=np.int64)
+
+
+def _nearest_index(polyline: np.ndarray, point: np.ndarray) -> int:
+    return int(np.argmin(np.sum((polyline - point) ** 2, axis=1)))
+
+
+def _field_border(rng: np.random.Generator, cfg: FieldConfig) -> np.ndarray:
+    lo, hi = cfg.border, cfg.size - cfg.border
+    frame = np.array([[lo, lo], [hi, lo], [hi, hi], [lo, hi]], dtype=float)
+    if rng.random() >= cfg.quad_border_prob:
+        return frame
+    while True:  # one vertex on each side of the frame, big enough to hold a field
+        u = rng.uniform(lo, hi, 4)
+        quad = np.array([[u[0], lo], [hi, u[1]], [u[2], hi], [lo, u[3]]])
+        if cv2.contourArea(quad.astype(np.float32)) > cfg.min_quad_area:
+            return quad
+
+
+def _line_span(origin: np.ndarray, direction: np.ndarray, polygon: np.ndarray) -> tuple[float, float]:
+    """Entry and exit distances of the line origin + s*direction through a convex polygon."""
+    hits = []
+    for p, q in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
+        edge = q - p
+        denom = direction[0] * edge[1] - direction[1] * edge[0]
+        if abs(denom) < 1e-12:
+            continue
+        rel = p - origin
+        s = (rel[0] * edge[1] - rel[1] * edge[0]) / denom
+        u = (rel[0] * direction[1] - rel[1] * direction[0]) / denom
+        if -1e-9 <= u <= 1 + 1e-9:
+            hits.append(s)
+    if len(hits) < 2:
+        raise _Rejected
+    return min(hits), max(hits)
+
+
+def _ray_to_polygon(origin: np.ndarray, direction: np.ndarray, polygon: np.ndarray) -> float:
+    return _line_span(origin, direction, polygon)[1]
+
+
+def _bent_rows(rng, starts, ends, polygon, cfg: FieldConfig) -> list[np.ndarray] | None:
+    """Bezier rows sharing one control offset; None when 100 draws all leave the field."""
+    t = np.linspace(0, 1, 64)[:, None]
+    s_curve = rng.random() < cfg.s_curve_prob
+    for _ in range(100):
+        offset = rng.integers(-cfg.curve_offset, cfg.curve_offset + 1, 2).astype(float)
+        rows = []
+        for s, e in zip(starts, ends, strict=True):
+            if s_curve:  # cubic with opposite offsets: the S bends real fields show
+                c1, c2 = s + (e - s) / 3 + offset, s + 2 * (e - s) / 3 - offset
+                curve = (1 - t) ** 3 * s + 3 * t * (1 - t) ** 2 * c1 + 3 * t**2 * (1 - t) * c2 + t**3 * e
+            else:
+                c = (s + e) / 2 + offset
+                curve = (1 - t) ** 2 * s + 2 * t * (1 - t) * c + t**2 * e
+            rows.append(curve)
+        inside = _inside_convex(np.concatenate(rows), polygon, margin=cfg.end_jitter + 1)
+        if inside:
+            return [_resample(r) for r in rows]
+    return None
+
+
+def _inside_convex(points: np.ndarray, polygon: np.ndarray, margin: float) -> bool:
+    """Whether all points lie inside the convex polygon (either winding), up to ``margin`` px."""
+    nxt = np.roll(polygon, -1, axis=0)
+    winding = np.sign(np.sum(polygon[:, 0] * nxt[:, 1] - nxt[:, 0] * polygon[:, 1]))
+    edges = nxt - polygon
+    rel = points[:, None, :] - polygon[None]
+    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
+    inward_distance = winding * cross / np.linalg.norm(edges, axis=1)
+    return bool(np.all(inward_distance >= -margin))
+
+
+def _resample(polyline: np.ndarray, step: float = 1.0) -> np.ndarray:
+    """Points every ``step`` px along a polyline, ends included."""
+    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.linspace(0, arc[-1], max(int(np.ceil(arc[-1] / step)) + 1, 2))
+    return np.stack([np.interp(s, arc, polyline[:, 0]), np.interp(s, arc, polyline[:, 1])], 1)
+
+
+def _rasterise(rng: np.random.Generator, rows: list[np.ndarray], cfg: FieldConfig) -> np.ndarray:
+    """Draw every row as a chain of discs, one dilation per disc radius (fast: no per-disc calls)."""
+    keep = []
+    for r in rows:
+        alive = np.ones(len(r), bool)
+        for i in np.flatnonzero(rng.random(len(r)) < cfg.hole_prob):
+            alive[i : i + rng.integers(cfg.hole_length[0], cfg.hole_length[1] + 1)] = False
+        keep.append(r[alive])
+    points = np.concatenate(keep)
+    radii = np.rint(rng.uniform(*cfg.row_radius, len(points))).astype(int)
+    xy = np.rint(points).astype(int)
+    inside = (xy[:, 0] >= 0) & (xy[:, 0] < cfg.size) & (xy[:, 1] >= 0) & (xy[:, 1] < cfg.size)
+    mask = np.zeros((cfg.size, cfg.size), np.uint8)
+    for radius in np.unique(radii):
+        layer = np.zeros_like(mask)
+        sel = inside & (radii == radius)
+        layer[xy[sel, 1], xy[sel, 0]] = 1
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        mask |= cv2.dilate(layer, disc)
+    return mask.astype(bool)

@@ -1,0 +1,47 @@
+"""The companion computer installs headland without torch: edge/ and mission/ must not need it."""
+
+import pkgutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Runs in a fresh interpreter in which importing torch (or the training side) fails as it would on
+# a companion computer without the [train] extra.
+PROBE = r"""
+import importlib, importlib.abc, sys
+
+class NoTraining(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name == "torch" or name.startswith("torch.") or name.startswith("headland.models"):
+            raise ImportError(f"{name} is blocked: the companion computer has no training side")
+        return None
+
+sys.meta_path.insert(0, NoTraining())
+for name in sys.argv[1:]:
+    importlib.import_module(name)
+from headland.edge.cli import build_parser
+build_parser()
+print("imported", len(sys.argv) - 1)
+"""
+
+
+def _modules(package: str, folder: str) -> list[str]:
+    return [f"{package}.{m.name}" for m in pkgutil.iter_modules([str(ROOT / folder)])]
+
+
+def test_edge_and_mission_import_without_torch():
+    names = _modules("headland.edge", "edge") + _modules("headland.mission", "mission")
+    assert "headland.edge.grid" in names and "headland.edge.metrics" in names
+    run = subprocess.run([sys.executable, "-c", PROBE, *names], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert f"imported {len(names)}" in run.stdout
+
+
+def test_the_probe_does_block_torch():
+    run = subprocess.run(
+        [sys.executable, "-c", PROBE, "headland.models.network"], capture_output=True, text=True
+    )
+    assert run.returncode != 0
+    assert "blocked" in run.stderr
