@@ -122,6 +122,8 @@ def _draw(rng: np.random.Generator, curved: bool, cfg: FieldConfig) -> Field:
         curved = False
         rows = [_resample(np.stack([s, e])) for s, e in zip(starts, ends, strict=True)]
 
+    if curved and not _rows_keep_apart(rows, 0.5 * spacing):
+        raise _Rejected  # bent rows of unequal length can close in on, or cross, their neighbour
     zoom = rng.uniform(*cfg.zoom)
     shift = rng.uniform(0, (1 - zoom) * size, 2)
     rows = [r * zoom + shift for r in rows]
@@ -222,6 +224,15 @@ def _inside_convex(points: np.ndarray, polygon: np.ndarray, margin: float) -> bo
     cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
     inward_distance = winding * cross / np.linalg.norm(edges, axis=1)
     return bool(np.all(inward_distance >= -margin))
+
+
+def _rows_keep_apart(rows: list[np.ndarray], min_gap: float) -> bool:
+    """Whether every pair of neighbouring rows stays at least ``min_gap`` px apart."""
+    for a, b in zip(rows[:-1], rows[1:], strict=True):
+        gap = np.min(np.linalg.norm(a[::3, None] - b[None, ::3], axis=2))
+        if gap < min_gap:
+            return False
+    return True
 
 
 def _resample(polyline: np.ndarray, step: float = 1.0) -> np.ndarray:
