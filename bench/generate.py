@@ -56,8 +56,10 @@ def main() -> None:
             if (SHARED / name).is_dir():
                 sets[name] = SHARED / name
 
-        header = f"| {'set':20s} | {'masks':>5s} | {'waypoints':>15s} | {'row fraction':>19s} | " \
-                 f"{'spacing px':>18s} | {'width px':>15s} |"  # fmt: skip
+        header = (
+            f"| {'set':20s} | {'masks':>5s} | {'waypoints':>15s} | {'row fraction':>19s} | "
+            f"{'spacing px':>18s} | {'width px':>15s} |"
+        )
         print()
         print(header)
         print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")

@@ -64,6 +64,67 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_plan(args) -> int:
+    from headland.edge.inference import ModelFormatError, WaypointModel
+    from headland.edge.mask_io import MaskError
+    from headland.edge.plan import DEFAULT_MODEL, PlanError, model_detector, plan_mask
+    from headland.mission.rover import load_rover_config
+
+    model_path = args.model or DEFAULT_MODEL
+    try:
+        rover = load_rover_config(args.rover)
+        model = WaypointModel(model_path, threads=args.threads)
+        result = plan_mask(
+            args.mask,
+            args.out,
+            model_detector(model),
+            rover,
+            gsd_m=args.gsd,
+            source={"model": str(model_path), "model_sha256": model.info.checkpoint_sha256},
+        )
+    except (MaskError, PlanError, ModelFormatError, FileNotFoundError, ValueError) as err:
+        raise UsageError(f"headland plan: {err}") from None
+    report = result.report
+    counts, route = report["counts"], report["route"]
+    print(
+        f"{args.mask}: {counts['lanes']} lanes, {counts['waypoints']} waypoints, "
+        f"route {route['length_m']:.0f} m (lanes {route['lane_length_m']:.0f} m, "
+        f"lane jump {route['lane_jump']}), "
+        f"{counts['mission_items']} mission items -> {result.out_dir}"
+    )
+    for name, check in report["checks"].items():
+        print(f"  {'ok  ' if check['passed'] else 'FAIL'} {name}: {check['detail']}")
+    return 0 if result.passed else 1
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def _add_plan(sub) -> None:
+    p = sub.add_parser(
+        "plan", help="plan the coverage mission of one mask (GeoTIFF, PNG + world file / sidecar)"
+    )
+    p.add_argument("mask", type=Path, help="the crop-row mask")
+    p.add_argument("--out", type=_writable_dir, required=True, help="output folder (replaced if it exists)")
+    p.add_argument("--model", type=Path, default=None, help="ONNX waypoint model (default: the shipped one)")
+    p.add_argument("--rover", type=Path, default=None, help="rover settings, TOML (default: built-in)")
+    p.add_argument(
+        "--gsd",
+        type=_positive_float,
+        default=None,
+        help="ground sampling distance, m/px, for a mask without georeference (no GNSS output)",
+    )
+    p.add_argument("--threads", type=_positive_int, default=1, help="inference threads (default: 1)")
+    p.set_defaults(run=_cmd_plan)
+
+
 def _add_generate(sub) -> None:
     p = sub.add_parser("generate", help="write synthetic fields (PNG masks + waypoints.csv)")
     p.add_argument("--kind", default="mixed", help="straight, curved or mixed (default: mixed)")
@@ -71,8 +132,14 @@ def _add_generate(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="series seed: the same seed gives the same fields")
     p.add_argument("--out", type=_writable_dir, required=True, help="output folder")
     p.add_argument("--workers", type=_positive_int, default=None, help="processes (default: all cores)")
-    p.add_argument("--row-radius", type=float, nargs=2, default=(1.0, 1.7), metavar=("MIN", "MAX"),
-                   help="radius range of the discs that draw a row, px (default: 1 1.7)")  # fmt: skip
+    p.add_argument(
+        "--row-radius",
+        type=float,
+        nargs=2,
+        default=(1.0, 1.7),
+        metavar=("MIN", "MAX"),
+        help="radius range of the discs that draw a row, px (default: 1 1.7)",
+    )
     p.add_argument("--end-jitter", type=float, default=2.0, help="random shift of each row end, px")
     p.set_defaults(run=_cmd_generate)
 
@@ -106,6 +173,7 @@ def _add_train(sub) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="headland", description="crop-row masks to rover missions")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_plan(sub)
     _add_generate(sub)
     _add_train(sub)
     return parser

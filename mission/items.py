@@ -14,6 +14,7 @@ class MissionType(IntEnum):
 
 class Frame(IntEnum):
     GLOBAL = 0  # absolute altitude; fence vertices come back in this frame
+    MISSION = 2  # no position: DO_ commands
     GLOBAL_RELATIVE_ALT = 3
     GLOBAL_RELATIVE_ALT_INT = 6  # the usual frame for rover waypoints
 

@@ -238,8 +238,22 @@ def train(cfg: TrainConfig) -> Path:
         tmp.replace(last)
 
     log_path = run / "log.csv"
-    log_fields = ["step", "stage", "lr", "loss", "wall_s", "val_estimation_loss", "val_clustering_loss",
-                  "AP_2", "AP_3", "AP_4", "AP_6", "AP_8", "adj_acc", "clust_err"]  # fmt: skip
+    log_fields = [
+        "step",
+        "stage",
+        "lr",
+        "loss",
+        "wall_s",
+        "val_estimation_loss",
+        "val_clustering_loss",
+        "AP_2",
+        "AP_3",
+        "AP_4",
+        "AP_6",
+        "AP_8",
+        "adj_acc",
+        "clust_err",
+    ]
     new_log = not log_path.is_file()
     log_file = log_path.open("a", newline="")
     log = csv.DictWriter(log_file, log_fields, extrasaction="ignore")
@@ -288,8 +302,11 @@ def train(cfg: TrainConfig) -> Path:
             bar.write(f"step {step} stage {stage}: " + ", ".join(f"{k} {v:.4f}" for k, v in scores.items()))
             if val_loss < best[stage]:
                 best[stage] = val_loss
-                save_weights(run / f"best_stage{stage}.pt", model, {**info, "step": step, "stage": stage,
-                             "wall_s": round(wall), **scores})  # fmt: skip
+                save_weights(
+                    run / f"best_stage{stage}.pt",
+                    model,
+                    {**info, "step": step, "stage": stage, "wall_s": round(wall), **scores},
+                )
         log.writerow(row)
         log_file.flush()
         if step % cfg.checkpoint_every == 0:

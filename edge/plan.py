@@ -1,0 +1,181 @@
+"""The main job: one mask file -> the mission files of its field, checked, in one output folder.
+
+Stages (each timed in report.json): read the mask and its georeference, bring it to the trained
+scale, find and cluster the waypoints, pair them into lanes, plan the route, convert it to WGS84,
+build the mission and fence items, write the files. The folder appears whole or not at all.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from headland.edge.georef import Georef, GeoTransformer, pixel_to_map
+from headland.edge.inference import WaypointModel
+from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_mask
+from headland.edge.scale import prepare
+from headland.mission import files
+from headland.mission.lanes import pair_lanes
+from headland.mission.mission_items import fence_items, mission_items
+from headland.mission.preview import render_preview, write_preview
+from headland.mission.route import Route, plan_route
+from headland.mission.rover import RoverConfig
+
+# The shipped model lies beside the training code; locating the file imports nothing from there.
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "clusterway.onnx"
+
+
+class PlanError(ValueError):
+    """The mask cannot be planned: the message names the file and says why (exit code 2)."""
+
+
+@dataclass
+class PlanResult:
+    out_dir: Path
+    route: Route
+    report: dict
+    timings_s: dict = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        return self.route.passed
+
+
+@contextmanager
+def _stage(timings: dict, name: str):
+    start = time.perf_counter()
+    yield
+    timings[name] = round(time.perf_counter() - start, 4)
+
+
+Detector = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def model_detector(model: WaypointModel) -> Detector:
+    """Waypoints (x, y px) and headland labels of a mask, via the trained scale and the network."""
+
+    def detect(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        model_input = prepare(rows)
+        found = model.detect(model_input.rows)
+        strong = found.label >= 0
+        return model_input.to_original(found.xy[strong]), found.label[strong]
+
+    return detect
+
+
+def plan_mask(
+    mask_path: Path,
+    out_dir: Path,
+    detect: Detector,
+    rover: RoverConfig = RoverConfig(),
+    gsd_m: float | None = None,
+    limits: MaskLimits = DEFAULT_LIMITS,
+    source: dict | None = None,
+) -> PlanResult:
+    """Plan the field of ``mask_path`` into ``out_dir``; raises PlanError / MaskError on bad input."""
+    mask_path, out_dir = Path(mask_path), Path(out_dir)
+    timings: dict[str, float] = {}
+    with _stage(timings, "read_mask"):
+        mask = read_mask(mask_path, limits)
+    georef = mask.georef
+    if georef is None:
+        if gsd_m is None:
+            raise PlanError(
+                f"{mask_path}: no georeference (GeoTIFF, world file + .prj or JSON sidecar): "
+                "give --gsd to plan in metres without GNSS output"
+            )
+        georef = Georef.from_gsd(gsd_m)
+    m_per_px = georef.pixel_size_m
+
+    with _stage(timings, "waypoints"):
+        xy, labels = detect(mask.rows)
+    with _stage(timings, "lanes"):
+        pairing = pair_lanes(xy, labels)
+    if len(pairing.lanes) < 2:
+        raise PlanError(
+            f"{mask_path}: {len(pairing.lanes)} lane(s) found ({len(xy)} waypoints): "
+            "a field needs at least three rows to plan"
+        )
+    with _stage(timings, "route"):
+        route = plan_route(mask.rows, pairing, m_per_px, rover)
+
+    geodetic = georef.crs is not None
+    with _stage(timings, "geodesy"):
+        to_lonlat = GeoTransformer(georef).pixel_to_lonlat if geodetic else None
+    with _stage(timings, "mission"):
+        mission = mission_items(route, to_lonlat, rover) if geodetic else []
+        fence = fence_items(to_lonlat(route.fence_px)) if geodetic else []
+
+    report = {
+        "input": str(mask_path),
+        "passed": route.passed,
+        "checks": {k: asdict(c) for k, c in route.checks.items()},
+        "georeference": {
+            "crs": georef.crs.to_string() if geodetic else None,
+            "pixel_size_m": m_per_px,
+            "gnss_output": geodetic,
+        },
+        "row_spacing": {"px": pairing.spacing_px, "m": pairing.spacing_px * m_per_px},
+        "counts": {
+            "waypoints": len(xy),
+            "lanes": len(pairing.lanes),
+            "unpaired_waypoints": len(pairing.unpaired_px),
+            "turns": sum(leg.kind == "turn" for leg in route.legs),
+            "mission_items": len(mission),
+            "fence_vertices": len(fence),
+        },
+        "route": {
+            "length_m": round(route.length_m(), 2),
+            "lane_length_m": round(route.length_m(("lane",)), 2),
+            "turn_overhead": round(route.length_m() / max(route.length_m(("lane",)), 1e-9) - 1, 4),
+            "lane_jump": route.lane_jump,
+            "lane_order": route.order,
+        },
+        "rover": asdict(rover),
+        "source": source or {},
+        "timings_s": timings,
+    }
+    with _stage(timings, "write"):
+        _write_outputs(out_dir, mask, xy, labels, route, mission, fence, to_lonlat, georef, report, rover)
+    return PlanResult(out_dir, route, report, timings)
+
+
+def _write_outputs(
+    out_dir, mask, xy, labels, route, mission, fence, to_lonlat, georef, report, rover
+) -> None:
+    """Everything into a temporary sibling folder, then one rename: readers never see half a plan."""
+    tmp = out_dir.parent / f".{out_dir.name}.part"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    stem = Path(report["input"]).stem
+    write_preview(tmp / "preview.png", render_preview(mask.rows, xy, labels, route))
+    legs = [(leg.kind, leg.lane, leg.points_px) for leg in route.legs]
+    if to_lonlat is not None:
+        (tmp / f"{stem}.plan").write_text(files.dumps(files.plan_json(mission, fence, rover.lane_speed_m_s)))
+        (tmp / f"{stem}.waypoints").write_text(files.waypoints_text(mission))
+        lonlat_legs = [(k, lane, to_lonlat(p)) for k, lane, p in legs]
+        collection = files.geojson(
+            lonlat_legs, to_lonlat(xy), labels, to_lonlat(route.fence_px), to_lonlat(route.start_px[None])[0]
+        )
+        (tmp / f"{stem}.geojson").write_text(files.dumps(collection))
+    else:  # metres in the mask's own frame: x east, y north from the upper-left corner
+        local = {
+            "frame": "local metres from the mask's upper-left corner (no georeference)",
+            "legs": [
+                {"kind": k, "lane": lane, "xy_m": pixel_to_map(georef, p).round(3).tolist()}
+                for k, lane, p in legs
+            ],
+        }
+        (tmp / "route_local.json").write_text(json.dumps(local, indent=1))
+    report["timings_s"] = dict(report["timings_s"])
+    (tmp / "report.json").write_text(json.dumps(report, indent=1))
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    tmp.rename(out_dir)

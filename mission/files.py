@@ -1,0 +1,137 @@
+"""Mission files that ground stations and GIS tools load: QGC .plan, QGC WPL 110, GeoJSON."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from headland.mission.items import Command, MissionItem
+
+GROUND_STATION = "headland"
+QGC_ARDUPILOT, QGC_ROVER = 3, 10
+ALTITUDE_RELATIVE = 1
+
+
+def _json_number(v: float):
+    return None if isinstance(v, float) and math.isnan(v) else v
+
+
+def plan_json(mission: list[MissionItem], fence: list[MissionItem], cruise_speed: float) -> dict:
+    """A QGroundControl .plan: mission (item 0 = home goes to plannedHomePosition), fence, rally."""
+    home, body = mission[0], mission[1:]
+    items = []
+    for seq, it in enumerate(body, start=1):
+        params = [*it.params, it.lat, it.lon, it.alt]
+        items.append(
+            {
+                "type": "SimpleItem",
+                "autoContinue": bool(it.autocontinue),
+                "command": int(it.command),
+                "doJumpId": seq,
+                "frame": int(it.frame),
+                "params": [_json_number(float(p)) for p in params],
+                "Altitude": it.alt,
+                "AltitudeMode": ALTITUDE_RELATIVE,
+                "AMSLAltAboveTerrain": None,
+            }
+        )
+    polygon = [[it.lat, it.lon] for it in fence if it.command == Command.NAV_FENCE_POLYGON_VERTEX_INCLUSION]
+    return {
+        "fileType": "Plan",
+        "version": 1,
+        "groundStation": GROUND_STATION,
+        "mission": {
+            "version": 2,
+            "firmwareType": QGC_ARDUPILOT,
+            "vehicleType": QGC_ROVER,
+            "cruiseSpeed": cruise_speed,
+            "hoverSpeed": cruise_speed,
+            "globalPlanAltitudeMode": ALTITUDE_RELATIVE,
+            "plannedHomePosition": [home.lat, home.lon, home.alt],
+            "items": items,
+        },
+        "geoFence": {
+            "version": 2,
+            "polygons": [{"inclusion": True, "polygon": polygon, "version": 1}] if polygon else [],
+            "circles": [],
+        },
+        "rallyPoints": {"version": 2, "points": []},
+    }
+
+
+def waypoints_text(mission: list[MissionItem]) -> str:
+    """Mission Planner / MAVProxy ``QGC WPL 110``: line 0 is home; 8 decimals (about 1 mm)."""
+    lines = ["QGC WPL 110"]
+    for seq, it in enumerate(mission):
+        p = "\t".join(f"{v:.8g}" for v in it.params)
+        lines.append(
+            f"{seq}\t{int(seq == 0)}\t{int(it.frame)}\t{int(it.command)}\t{p}\t"
+            f"{it.lat:.8f}\t{it.lon:.8f}\t{it.alt:.3f}\t{int(it.autocontinue)}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _line(lonlat: np.ndarray) -> list[list[float]]:
+    return [[round(float(x), 9), round(float(y), 9)] for x, y in lonlat]
+
+
+def geojson(
+    route_legs: list[tuple[str, int | None, np.ndarray]],
+    waypoints_lonlat: np.ndarray,
+    labels: np.ndarray,
+    fence_lonlat: np.ndarray,
+    start_lonlat: np.ndarray,
+) -> dict:
+    """RFC 7946 FeatureCollection, WGS84 [lon, lat]: route, lanes, turns, waypoints, fence, start."""
+    features = []
+    whole = np.concatenate([pts for _, _, pts in route_legs])
+    features.append(
+        {
+            "type": "Feature",
+            "properties": {"kind": "route"},
+            "geometry": {"type": "LineString", "coordinates": _line(whole)},
+        }
+    )
+    for order, (kind, lane, pts) in enumerate(route_legs):
+        props = {"kind": kind, "leg": order} | ({"lane": lane} if lane is not None else {})
+        features.append(
+            {
+                "type": "Feature",
+                "properties": props,
+                "geometry": {"type": "LineString", "coordinates": _line(pts)},
+            }
+        )
+    for p, c in zip(waypoints_lonlat, labels, strict=True):
+        features.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "waypoint", "headland": int(c)},
+                "geometry": {"type": "Point", "coordinates": _line(p[None])[0]},
+            }
+        )
+    ring = _line(np.concatenate([fence_lonlat, fence_lonlat[:1]]))
+    # RFC 7946: exterior rings counter-clockwise.
+    area2 = sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(ring[:-1], ring[1:], strict=True))
+    if area2 < 0:
+        ring = ring[::-1]
+    features.append(
+        {
+            "type": "Feature",
+            "properties": {"kind": "fence", "inclusion": True},
+            "geometry": {"type": "Polygon", "coordinates": [ring]},
+        }
+    )
+    features.append(
+        {
+            "type": "Feature",
+            "properties": {"kind": "start"},
+            "geometry": {"type": "Point", "coordinates": _line(start_lonlat[None])[0]},
+        }
+    )
+    return {"type": "FeatureCollection", "features": features}
+
+
+def dumps(obj: dict) -> str:
+    return json.dumps(obj, indent=1, allow_nan=False)

@@ -1,0 +1,274 @@
+"""Lanes -> a full-coverage route: every lane once, A-B-B-A, with drivable headland turns.
+
+The route is planned in mask pixels with the rover's sizes converted by the ground sampling
+distance, then checked: every lane covered once, no leg over a row (rows grown by half the rover
+width), every turn within the turning radius, the whole route inside the field's fence.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from headland.mission.dubins import dubins_paths
+from headland.mission.lane_path import LaneMiddles, end_direction, headland_point, simplify, smooth
+from headland.mission.lanes import LanePairing, lane_order, lanes_to_skip
+from headland.mission.rover import RoverConfig
+
+
+@dataclass
+class Leg:
+    """One stretch of the route: "lane" (implement on), "exit"/"entry" (straight out of / into a
+    lane, across the headland) or "turn" (a Dubins path in the headland)."""
+
+    kind: str
+    points_px: np.ndarray  # (N, 2)
+    lane: int | None = None
+
+
+@dataclass
+class Check:
+    passed: bool
+    detail: str
+
+
+@dataclass
+class Route:
+    legs: list[Leg]
+    order: list[int]  # lane indices in driving order
+    lane_jump: int  # 1 = next lane, k = skip pattern of k
+    fence_px: np.ndarray  # (M, 2) inclusion polygon
+    m_per_px: float
+    checks: dict[str, Check] = field(default_factory=dict)
+
+    def length_m(self, kinds: tuple[str, ...] = ("lane", "exit", "entry", "turn")) -> float:
+        return sum(_polyline_length(leg.points_px) for leg in self.legs if leg.kind in kinds) * self.m_per_px
+
+    @property
+    def start_px(self) -> np.ndarray:
+        return self.legs[0].points_px[0]
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks.values())
+
+
+def _polyline_length(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1))) if len(points) > 1 else 0.0
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+class _Field:
+    """Distance to the nearest row pixel, on a canvas padded around the mask for the headlands."""
+
+    def __init__(self, rows: np.ndarray, pad_px: int, half_width_px: float):
+        self.pad = pad_px
+        self.half_width_px = half_width_px
+        h, w = rows.shape
+        free = np.ones((h + 2 * pad_px, w + 2 * pad_px), np.uint8)
+        free[pad_px : pad_px + h, pad_px : pad_px + w] = ~np.asarray(rows, bool)
+        self.row_distance = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+    def crossings(self, points_px: np.ndarray) -> int:
+        """Samples of the polyline, every half pixel, closer to a row than half the rover width."""
+        samples = _densify(np.asarray(points_px, float), 0.5) + self.pad
+        xy = np.clip(np.rint(samples).astype(int), 0, np.array(self.row_distance.shape[::-1]) - 1)
+        return int(np.count_nonzero(self.row_distance[xy[:, 1], xy[:, 0]] < self.half_width_px))
+
+
+def _densify(points: np.ndarray, step: float) -> np.ndarray:
+    if len(points) < 2:
+        return points
+    pieces = [
+        np.linspace(a, b, max(int(np.ceil(np.linalg.norm(b - a) / step)), 1), endpoint=False)
+        for a, b in zip(points[:-1], points[1:], strict=True)
+    ]
+    return np.concatenate([*pieces, points[-1:]])
+
+
+def field_fence(rows: np.ndarray, margin_px: float, tolerance_px: float) -> np.ndarray:
+    """Inclusion polygon: the convex hull of the rows grown by ``margin_px``, with few vertices.
+
+    Growing a convex polygon keeps it convex, so the hull of the grown outline is the fence; its
+    vertices are then thinned so that the polygon moves by no more than ``tolerance_px`` (outwards).
+    """
+    ys, xs = np.nonzero(rows)
+    hull = cv2.convexHull(np.stack([xs, ys], 1).astype(np.int32))
+    pad = int(math.ceil(margin_px)) + 2
+    h, w = rows.shape
+    canvas = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
+    cv2.fillConvexPoly(canvas, hull + pad, 1)
+    k = 2 * int(math.ceil(margin_px)) + 1
+    canvas = cv2.dilate(canvas, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    contours, _ = cv2.findContours(canvas, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    outline = cv2.convexHull(max(contours, key=cv2.contourArea))
+    polygon = cv2.approxPolyDP(outline, tolerance_px, True).reshape(-1, 2).astype(float) - pad
+    # Thinning cuts corners inwards by up to the tolerance: push every vertex out by as much.
+    centre = polygon.mean(axis=0)
+    return polygon + tolerance_px * np.array([_unit(p - centre) for p in polygon])
+
+
+def _inside(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
+    contour = polygon.astype(np.float32).reshape(-1, 1, 2)
+    return np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), False) >= 0 for x, y in points])
+
+
+def _choose_start(pairing: LanePairing, order: list[int], rover: RoverConfig, home_px, shape):
+    """Which way round to drive: the order or its mirror, entering the first lane from side 0 or 1."""
+    n = len(pairing.lanes)
+    options = []
+    for mirrored in (False, True):
+        seq = [n - 1 - i for i in order] if mirrored else list(order)
+        for side in (0, 1):
+            lane = pairing.lanes[seq[0]]
+            entry = lane.start_px if side == 0 else lane.end_px
+            options.append((seq, side, entry))
+    if rover.start == "home" and home_px is not None:
+        target = np.asarray(home_px, float)
+    else:
+        h, w = shape
+        corner = rover.start if rover.start != "home" else "nw"
+        target = np.array([0.0 if corner[1] == "w" else w, 0.0 if corner[0] == "n" else h])
+    seq, side, _ = min(options, key=lambda o: float(np.linalg.norm(o[2] - target)))
+    return seq, side
+
+
+def plan_route(
+    rows: np.ndarray, pairing: LanePairing, m_per_px: float, rover: RoverConfig, home_px=None
+) -> Route:
+    """The coverage route over the paired lanes of ``rows`` (bool mask, True = crop row)."""
+    px = 1.0 / m_per_px
+    radius_px = rover.turning_radius_m * px
+    half_width_px = rover.width_m / 2 * px
+    spacing_px = pairing.spacing_px
+    jump = lanes_to_skip(spacing_px * m_per_px, rover.turning_radius_m)
+    order, side = _choose_start(pairing, lane_order(len(pairing.lanes), jump), rover, home_px, rows.shape)
+
+    margin_px = rover.fence_margin_m * px
+    reach_px = 2 * radius_px + 2 * spacing_px
+    grid = _Field(rows, pad_px=int(math.ceil(margin_px + reach_px)) + 4, half_width_px=half_width_px)
+    fence = field_fence(rows, margin_px, tolerance_px=max(0.25 * px, 1.0))
+    extra_px = 0.5 * px  # past the last row end, so the turn starts with the whole rover out
+
+    ends = []
+    for k, index in enumerate(order):
+        lane = pairing.lanes[index]
+        ends.append((lane.start_px, lane.end_px) if (side + k) % 2 == 0 else (lane.end_px, lane.start_px))
+    traces = LaneMiddles(rows, spacing_px).paths(ends)
+
+    # Per lane, in driving order: the lane path and where the rover leaves / rejoins the headland.
+    lanes = []
+    for index, (entry, exit_), trace in zip(order, ends, traces, strict=True):
+        traced = smooth(trace, spacing_px)
+        inward = end_direction(traced, True, spacing_px)
+        outward = end_direction(traced, False, spacing_px)
+        lead_in = headland_point(rows, entry, -inward, spacing_px, extra_px, reach_px)
+        lead_out = headland_point(rows, exit_, outward, spacing_px, extra_px, reach_px)
+        lanes.append(
+            (index, simplify(traced, rover.path_tolerance_m * px), inward, outward, lead_in, lead_out)
+        )
+
+    legs: list[Leg] = []
+    turn_failures = []
+    exit_leg = None
+    for k, (index, path, inward, _, lead_in, lead_out) in enumerate(lanes):
+        entry_point = lead_in
+        if k > 0:
+            _, _, _, prev_outward, _, prev_lead_out = lanes[k - 1]
+            turn, out_point, entry_point, ok = _turn(
+                (prev_lead_out, prev_outward),
+                (lead_in, inward),
+                radius_px,
+                rover.turn_step_m * px,
+                grid,
+                fence,
+            )
+            exit_leg.points_px[-1] = out_point
+            legs.append(Leg("turn", turn))
+            if not ok:
+                turn_failures.append(index)
+        legs.append(Leg("entry", np.stack([entry_point, path[0]]), index))
+        legs.append(Leg("lane", path, index))
+        exit_leg = Leg("exit", np.stack([path[-1], lead_out]), index)
+        legs.append(exit_leg)
+
+    route = Route(legs, order, jump, fence, m_per_px)
+    route.checks = _checks(route, pairing, grid, radius_px, turn_failures)
+    return route
+
+
+def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
+    """The shortest Dubins turn that stays off the rows and inside the fence.
+
+    Where the headland is a staircase of row ends, the direct turn clips a row end between the two
+    lanes; the rover then drives further out of the lane first. Returns the turn, the two points
+    where it leaves and rejoins the lane lines, and whether it fits (else the shortest direct turn).
+    """
+    (p0, h0), (p1, h1) = exit_pose, entry_pose
+    a0, a1 = math.atan2(h0[1], h0[0]), math.atan2(h1[1], h1[0])
+    # Second try: first bring the nearer lane end level with the further one (a slanted headland).
+    level0, level1 = max(0.0, float((p1 - p0) @ h0)), max(0.0, float((p0 - p1) @ -h1))
+    for base0, base1 in ((0.0, 0.0), (level0, level1)):
+        for further in np.arange(0.0, 6.01, 0.25) * radius_px:
+            q0, q1 = p0 + (base0 + further) * h0, p1 - (base1 + further) * h1
+            for path in dubins_paths((q0[0], q0[1], a0), (q1[0], q1[1], a1), radius_px):
+                points = path.sample(step_px)[:, :2]
+                if grid.crossings(points) == 0 and _inside(fence, points).all():
+                    return points, q0, q1, True
+    shortest = dubins_paths((p0[0], p0[1], a0), (p1[0], p1[1], a1), radius_px)[0]
+    return shortest.sample(step_px)[:, :2], p0, p1, False
+
+
+def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, turn_failures) -> dict:
+    driven = [leg.lane for leg in route.legs if leg.kind == "lane"]
+    n = len(pairing.lanes)
+    covered = sorted(driven) == list(range(n))
+    checks = {
+        "lanes_covered_once": Check(covered, f"{len(set(driven))} of {n} lanes driven, {len(driven)} passes"),
+        "waypoints_paired": Check(
+            len(pairing.unpaired_px) == 0,
+            f"{len(pairing.unpaired_px)} waypoint(s) without a partner lane end",
+        ),
+    }
+    crossing = [(i, leg.kind, grid.crossings(leg.points_px)) for i, leg in enumerate(route.legs)]
+    bad = [(i, kind, c) for i, kind, c in crossing if c]
+    checks["no_row_crossing"] = Check(
+        not bad,
+        "no leg over a row"
+        if not bad
+        else f"{len(bad)} leg(s) over a row, first: leg {bad[0][0]} ({bad[0][1]})",
+    )
+    tightest = min(
+        (_tightest_radius(leg.points_px) for leg in route.legs if leg.kind == "turn"), default=math.inf
+    )
+    checks["turn_radius"] = Check(
+        tightest >= radius_px * 0.98,
+        f"tightest turn {tightest * route.m_per_px:.2f} m against {radius_px * route.m_per_px:.2f} m",
+    )
+    points = np.concatenate([leg.points_px for leg in route.legs])
+    outside = int(np.count_nonzero(~_inside(route.fence_px, points)))
+    checks["inside_fence"] = Check(outside == 0, f"{outside} route point(s) outside the fence")
+    if turn_failures:
+        checks["turns_fit_headland"] = Check(
+            False, f"no turn into lane(s) {turn_failures} stays off rows and in fence"
+        )
+    return checks
+
+
+def _tightest_radius(points: np.ndarray) -> float:
+    """Smallest circumscribed-circle radius over consecutive point triples of a polyline."""
+    if len(points) < 3:
+        return math.inf
+    a, b, c = points[:-2], points[1:-1], points[2:]
+    ab, bc, ca = (np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1))
+    cross = np.abs((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = ab * bc * ca / (2 * cross)
+    r = r[np.isfinite(r) & (ab > 1e-6) & (bc > 1e-6)]
+    return float(r.min()) if len(r) else math.inf

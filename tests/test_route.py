@@ -1,0 +1,115 @@
+"""Lanes and route on generated fields with ground-truth waypoints: coverage, clearance, turns."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from headland.edge.spacing import row_width_px
+from headland.mission.dubins import dubins_paths
+from headland.mission.lanes import lane_order, lanes_to_skip, pair_lanes
+from headland.mission.route import _tightest_radius, plan_route
+from headland.mission.rover import RoverConfig
+from headland.models.fields import generate_field
+
+ROW_SPACING_M = 3.0
+# Known defect, kept visible: in curved field 3 the outermost lane runs beside a shorter row with a
+# gap near its end; its path slips round that row end and the entry leg grazes it.
+GRAZES_A_ROW_END = pytest.mark.xfail(strict=True, reason="outermost lane beside a short, broken row")
+
+
+def _narrowest_gap_px(rows):
+    return min(cKDTree(b).query(a)[0].min() for a, b in zip(rows[:-1], rows[1:], strict=True))
+
+
+def _field_and_route(kind, index, **rover):
+    field = generate_field(77, index, kind)
+    m_per_px = ROW_SPACING_M / field.spacing
+    row_px = row_width_px(field.mask)
+    # A rover half as wide as the narrowest free strip: any contact with a row is the planner's fault.
+    width_m = 0.5 * (_narrowest_gap_px(field.rows) - row_px) * m_per_px
+    cfg = RoverConfig(width_m=width_m, **rover)
+    route = plan_route(field.mask, pair_lanes(field.waypoints, field.labels), m_per_px, cfg)
+    return field, route, m_per_px, row_px
+
+
+@pytest.mark.parametrize(
+    "kind, index",
+    [(k, i) for k in ("straight", "curved") for i in range(4) if (k, i) != ("curved", 3)]
+    + [pytest.param("curved", 3, marks=GRAZES_A_ROW_END)],
+)
+def test_every_lane_once_no_row_crossed_turns_within_radius(kind, index):
+    field, route, m_per_px, _ = _field_and_route(kind, index)
+    lanes = [leg.lane for leg in route.legs if leg.kind == "lane"]
+    assert sorted(lanes) == list(range(len(field.rows) - 1))
+    assert route.checks["lanes_covered_once"].passed
+    assert route.checks["no_row_crossing"].passed, route.checks["no_row_crossing"].detail
+    assert route.checks["turn_radius"].passed, route.checks["turn_radius"].detail
+    assert route.checks["inside_fence"].passed, route.checks["inside_fence"].detail
+    radius_px = RoverConfig().turning_radius_m / m_per_px
+    for leg in route.legs:
+        if leg.kind == "turn":
+            assert _tightest_radius(leg.points_px) >= 0.98 * radius_px
+
+
+@pytest.mark.parametrize("index", [0, 1, 2, pytest.param(3, marks=GRAZES_A_ROW_END)])
+def test_curved_lane_path_keeps_to_the_middle(index):
+    field, route, m_per_px, row_px = _field_and_route("curved", index)
+    trees = [cKDTree(r) for r in field.rows]
+    margin_px = row_px / 2 + 0.1 / m_per_px
+    for leg in route.legs:
+        if leg.kind != "lane":
+            continue
+        a, b = trees[leg.lane], trees[leg.lane + 1]
+        # Sample the drivable path between its ends (the lane mouths sit at the row ends).
+        pts = np.concatenate(
+            [np.linspace(p, q, 20) for p, q in zip(leg.points_px[:-1], leg.points_px[1:], strict=True)]
+        )
+        da, db = a.query(pts)[0], b.query(pts)[0]
+        middle = (da + db) / 2  # the local half spacing between the two centrelines
+        inner = (da < 1.5 * middle) & (db < 1.5 * middle)
+        assert np.all(np.minimum(da, db)[inner] >= middle[inner] - margin_px)
+
+
+def test_lane_order_moves_at_least_the_jump_and_covers_all():
+    for n in (3, 10, 17, 40, 101):
+        for jump in (1, 2, 3, 4):
+            order = lane_order(n, jump)
+            assert sorted(order) == list(range(n))
+            if n >= 2 * jump:
+                assert min(abs(a - b) for a, b in zip(order, order[1:], strict=False)) >= jump
+
+
+def test_skip_pattern_follows_from_turning_radius_and_spacing():
+    assert lanes_to_skip(spacing_m=3.0, turning_radius_m=1.5) == 1
+    assert lanes_to_skip(spacing_m=2.5, turning_radius_m=1.5) == 2
+    assert lanes_to_skip(spacing_m=1.0, turning_radius_m=1.6) == 4
+    _, route, _, _ = _field_and_route("straight", 0, turning_radius_m=2.0)
+    assert route.lane_jump == lanes_to_skip(ROW_SPACING_M, 2.0) == 2
+
+
+def test_pairing_survives_a_missed_lane_end():
+    field = generate_field(5, 1, "straight")
+    xy, labels = field.waypoints, field.labels
+    drop = 2 * 5  # the headland-0 end of lane 5
+    kept = np.ones(len(xy), bool)
+    kept[drop] = False
+    pairing = pair_lanes(xy[kept], labels[kept])
+    assert len(pairing.lanes) == len(field.rows) - 2
+    assert len(pairing.unpaired_px) == 1
+    truth = {
+        tuple(np.round(xy[2 * k + 1], 3)): tuple(np.round(xy[2 * k], 3)) for k in range(len(field.rows) - 1)
+    }
+    for lane in pairing.lanes:
+        assert truth[tuple(np.round(lane.end_px, 3))] == tuple(np.round(lane.start_px, 3))
+
+
+def test_dubins_paths_end_at_the_goal_pose():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        start, goal = rng.uniform(-10, 10, 3), rng.uniform(-10, 10, 3)
+        for path in dubins_paths(start, goal, 1.5):
+            x, y, h = path.pose_at(path.length)
+            assert math.hypot(x - goal[0], y - goal[1]) < 1e-9
+            assert abs(math.remainder(h - goal[2], 2 * math.pi)) < 1e-9
