@@ -160,6 +160,7 @@ def _add_train(sub) -> None:
         ("crop", int, "stage-1 crop, px, a multiple of 16; 0 = whole fields (default: 384)"),
         ("lr", float, "Adam learning rate (default: 3e-4)"),
         ("lr-schedule", str, "constant or cosine (default: constant)"),
+        ("probability-loss", str, "waypoint probability loss: squared (the paper's) or bce (default: squared)"),
         ("val-every", _positive_int, "steps between validations (default: 250)"),
         ("budget-min", float, "stop after this many minutes of training, resumable (default: none)"),
         ("budget-steps", int, "stop after this many steps of this run, resumable (default: none)"),

@@ -50,6 +50,7 @@ class TrainConfig:
     crop: int = 384  # stage-1 crop, px, a multiple of 16; 0 trains on whole fields
     headland_crop_prob: float = 0.8
     lr: float = 3e-4
+    probability_loss: str = "squared"  # the paper's; "bce" learns waypoints far sooner (losses.py)
     lr_schedule: str = "constant"  # or "cosine" (per stage, down to 5% of lr)
     val_every: int = 250
     checkpoint_every: int = 100
@@ -142,14 +143,15 @@ def _stage(cfg: TrainConfig, step: int) -> int:
 
 
 @torch.no_grad()
-def validate(model: WaypointNet, bank: FieldBank) -> dict[str, float]:
+def validate(model: WaypointNet, bank: FieldBank, probability_loss: str = "squared") -> dict[str, float]:
     """Both losses and the paper's metrics on whole validation fields."""
     model.eval()
     est_losses, clu_losses, results = [], [], []
     for mask, wp, labels in zip(bank.masks, bank.waypoints, bank.labels, strict=True):
         target = encode(wp, labels, mask.shape)
         estimation, embedding = model(torch.from_numpy(mask.astype(np.float32))[None, None])
-        est_losses.append(float(estimation_loss(estimation, torch.from_numpy(target.estimation)[None])))
+        est_target = torch.from_numpy(target.estimation)[None]
+        est_losses.append(float(estimation_loss(estimation, est_target, probability=probability_loss)))
         clu_losses.append(float(contrastive_loss(embedding, torch.from_numpy(target.cluster)[None])))
         xy, conf, pred_labels = waypoints_from_outputs(estimation[0].numpy(), embedding[0].numpy())
         results.append(ImageEval(wp, labels, xy, conf, pred_labels))
@@ -280,7 +282,7 @@ def train(cfg: TrainConfig) -> Path:
         x, est_target, cluster_target = train_bank.sample(rng, cfg.batch, crop, cfg.headland_crop_prob)
         if stage == 1:
             estimation, _ = model(x)
-            loss = estimation_loss(estimation, est_target)
+            loss = estimation_loss(estimation, est_target, probability=cfg.probability_loss)
         else:
             with torch.no_grad():
                 shared = model.features(x)
@@ -296,7 +298,7 @@ def train(cfg: TrainConfig) -> Path:
 
         end_of_stage = step in (cfg.stage1_steps, cfg.total_steps)
         if step % cfg.val_every == 0 or end_of_stage:
-            scores = validate(model, val_bank)
+            scores = validate(model, val_bank, cfg.probability_loss)
             row.update(scores)
             val_loss = scores["val_estimation_loss" if stage == 1 else "val_clustering_loss"]
             bar.write(f"step {step} stage {stage}: " + ", ".join(f"{k} {v:.4f}" for k, v in scores.items()))
