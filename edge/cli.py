@@ -160,7 +160,7 @@ def _add_train(sub) -> None:
         ("crop", int, "stage-1 crop, px, a multiple of 16; 0 = whole fields (default: 384)"),
         ("lr", float, "Adam learning rate (default: 3e-4)"),
         ("lr-schedule", str, "constant or cosine (default: constant)"),
-        ("probability-loss", str, "waypoint probability loss: squared (the paper's) or bce (default: squared)"),
+        ("probability-loss", str, "probability loss: squared (the paper's) or bce (default: squared)"),
         ("val-every", _positive_int, "steps between validations (default: 250)"),
         ("budget-min", float, "stop after this many minutes of training, resumable (default: none)"),
         ("budget-steps", int, "stop after this many steps of this run, resumable (default: none)"),
@@ -171,12 +171,39 @@ def _add_train(sub) -> None:
     p.set_defaults(run=_cmd_train)
 
 
+def _cmd_evaluate(args) -> int:
+    from headland.edge.evaluate import run_evaluate  # onnxruntime loads only for this command
+
+    return run_evaluate(args)
+
+
+def _add_evaluate(sub) -> None:
+    p = sub.add_parser("evaluate", help="score an ONNX model on a labelled folder (the paper's table)")
+    p.add_argument("--model", type=Path, required=True, help="the .onnx file written by export-onnx")
+    p.add_argument("--data", type=Path, required=True, help="folder of mask PNGs + waypoints.csv")
+    p.add_argument(
+        "--method",
+        choices=("contrastive", "kmeans", "dbscan"),
+        default="contrastive",
+        help="headland split: the network's embeddings or a baseline (default: contrastive)",
+    )
+    p.add_argument(
+        "--out",
+        type=_writable_dir,
+        default=None,
+        help="output folder (default: eval/DATA-METHOD)",
+    )
+    p.add_argument("--threads", type=_positive_int, default=1, help="onnxruntime threads (default: 1)")
+    p.set_defaults(run=_cmd_evaluate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="headland", description="crop-row masks to rover missions")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_plan(sub)
     _add_generate(sub)
     _add_train(sub)
+    _add_evaluate(sub)
     return parser
 
 

@@ -142,8 +142,8 @@ def plan_mask(
         "source": source or {},
         "timings_s": timings,
     }
-    with _stage(timings, "write"):
-        _write_outputs(out_dir, mask, xy, labels, route, mission, fence, to_lonlat, georef, report, rover)
+    _write_outputs(out_dir, mask, xy, labels, route, mission, fence, to_lonlat, georef, report, rover)
+    timings["write"] = report["timings_s"]["write"]
     return PlanResult(out_dir, route, report, timings)
 
 
@@ -151,6 +151,7 @@ def _write_outputs(
     out_dir, mask, xy, labels, route, mission, fence, to_lonlat, georef, report, rover
 ) -> None:
     """Everything into a temporary sibling folder, then one rename: readers never see half a plan."""
+    start = time.perf_counter()
     tmp = out_dir.parent / f".{out_dir.name}.part"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -174,7 +175,7 @@ def _write_outputs(
             ],
         }
         (tmp / "route_local.json").write_text(json.dumps(local, indent=1))
-    report["timings_s"] = dict(report["timings_s"])
+    report["timings_s"] = {**report["timings_s"], "write": round(time.perf_counter() - start, 4)}
     (tmp / "report.json").write_text(json.dumps(report, indent=1))
     if out_dir.exists():
         shutil.rmtree(out_dir)

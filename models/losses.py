@@ -9,15 +9,25 @@ WAYPOINT_WEIGHT = 0.7  # lambda of the paper: waypoint cells are about 1% of all
 
 
 def estimation_loss(
-    pred: torch.Tensor, target: torch.Tensor, weight: float = WAYPOINT_WEIGHT
+    pred: torch.Tensor, target: torch.Tensor, weight: float = WAYPOINT_WEIGHT, probability: str = "squared"
 ) -> torch.Tensor:
     """Squared error over the 3 channels of every cell, ``weight`` on waypoint cells, 1 - weight elsewhere.
 
     pred, target: (B, 3, h, w); channel 0 of the target is 1 at waypoint cells, 0 elsewhere.
+    ``probability="bce"`` scores channel 0 with binary cross-entropy instead (same cell weights): the
+    squared error's gradient through the sigmoid vanishes as the probability nears 0, which is where
+    every cell starts once the 99% empty cells have pushed it down, so waypoints are learnt late.
     """
     is_waypoint = target[:, :1]
     cell_weight = is_waypoint * weight + (1 - is_waypoint) * (1 - weight)
-    return (cell_weight * (pred - target).square()).sum(dim=1).mean()
+    error = (pred - target).square()
+    if probability == "bce":
+        p = pred[:, :1].clamp(1e-7, 1 - 1e-7)
+        bce = -(target[:, :1] * torch.log(p) + (1 - target[:, :1]) * torch.log(1 - p))
+        error = torch.cat([bce, error[:, 1:]], dim=1)
+    elif probability != "squared":
+        raise ValueError(f"probability loss must be squared or bce, not {probability!r}")
+    return (cell_weight * error).sum(dim=1).mean()
 
 
 def contrastive_loss(embedding: torch.Tensor, cluster: torch.Tensor) -> torch.Tensor:

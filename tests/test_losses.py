@@ -73,3 +73,18 @@ def test_estimation_loss_weights_waypoint_cells():
     assert torch.isclose(estimation_loss(pred, target), torch.tensor(0.7 * 1.5 / 4))
     pred[0, 0, 1, 1] = 0.5  # a false alarm on an empty cell costs 0.3 * 0.25
     assert torch.isclose(estimation_loss(pred, target), torch.tensor((0.7 * 1.5 + 0.3 * 0.25) / 4))
+
+
+def test_bce_probability_keeps_pulling_a_missed_waypoint_up():
+    target = torch.zeros(1, 3, 1, 2)
+    target[0, 0, 0, 0] = 1.0  # a waypoint cell the network scores at 0.001
+    pred = torch.zeros(1, 3, 1, 2)
+    pred[0, 0, 0, 0] = 0.001
+    grads = {}
+    for kind in ("squared", "bce"):
+        logit = torch.logit(pred[:, :1]).clone().requires_grad_(True)
+        full = torch.cat([torch.sigmoid(logit), pred[:, 1:]], dim=1)
+        estimation_loss(full, target, probability=kind).backward()
+        grads[kind] = -logit.grad[0, 0, 0, 0].item()
+    # Through the sigmoid the squared error barely moves the logit; cross-entropy moves it ~500x more.
+    assert grads["bce"] > 100 * grads["squared"] > 0

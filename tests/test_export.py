@@ -1,0 +1,134 @@
+"""export-onnx: one self-contained file, metadata the edge reads back, outputs that match torch."""
+
+import contextlib
+import hashlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from headland.edge.inference import FORMAT_VERSION, ModelInfo, WaypointModel
+from headland.export.onnx_export import OPSET, CheckFailed, export_onnx, main
+from headland.export.parity import ParityCheck, compare
+from headland.export.wrapper import WaypointNetOnnx
+from headland.models.network import WaypointNet
+from headland.models.train import save_weights
+
+DATA = Path(__file__).parents[2] / "shared" / "data"
+INFO = {"train_data": "no training: random weights", "generator_version": "1", "step": 0}
+
+
+def tiny_checkpoint(path: Path) -> Path:
+    """Random weights with sharpened heads: untrained nets answer every cell alike, and a check
+    that cannot tell cells apart would pass a broken export."""
+    torch.manual_seed(0)
+    net = WaypointNet()
+    with torch.no_grad():
+        net.estimation_head.weight[0] *= 300
+        net.estimation_head.bias[0] = -7.6
+        net.clustering_head[-1].weight *= 100
+    save_weights(path, net, INFO)
+    return path
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory) -> tuple[Path, Path, str]:
+    """(checkpoint, model, stdout) of one run of the console script."""
+    folder = tmp_path_factory.mktemp("export")
+    checkpoint = tiny_checkpoint(folder / "tiny.pt")
+    out = folder / "models" / "tiny.onnx"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main([str(checkpoint), "--out", str(out), "--check-data", str(DATA)]) == 0
+    return checkpoint, out, printed.getvalue()
+
+
+def test_prints_the_sha256_of_one_self_contained_file(exported):
+    checkpoint, out, printed = exported
+    digest = hashlib.sha256(out.read_bytes()).hexdigest()
+    assert printed.strip().splitlines()[-1] == f"{digest}  {out}"
+    assert [p.name for p in out.parent.iterdir()] == ["tiny.onnx"]  # no .data file, no .part left
+    model = onnx.load(str(out), load_external_data=False)
+    assert not any(onnx.external_data_helper.uses_external_data(t) for t in model.graph.initializer)
+
+
+def test_metadata_round_trip(exported):
+    checkpoint, out, _ = exported
+    info = WaypointModel(out).info
+    assert info == ModelInfo.from_metadata(info.to_metadata(), out)
+    assert info.format_version == FORMAT_VERSION
+    assert (info.cell_px, info.input_multiple, info.t_p, info.t_sup_px, info.embedding_dim) == (
+        8,
+        16,
+        0.4,
+        8.0,
+        3,
+    )
+    assert info.checkpoint_sha256 == hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    assert info.model_version == f"tiny-{info.checkpoint_sha256[:12]}"
+    assert info.training_data == "no training: random weights (field generator v1)"
+    assert json.loads(info.checkpoint_info) == INFO
+    assert json.loads(info.output_layout)["estimation"]["channels"] == ["probability", "dx", "dy"]
+
+
+def test_graph_pins_the_opset_and_leaves_height_and_width_open(exported):
+    _, out, _ = exported
+    model = onnx.load(str(out))
+    assert [op.version for op in model.opset_import if op.domain in ("", "ai.onnx")] == [OPSET]
+    ops = {node.op_type for node in model.graph.node}
+    assert "Exp" in ops and not ops & {"Mish", "Softplus"}
+    dims = model.graph.input[0].type.tensor_type.shape.dim
+    assert [d.dim_value for d in dims[:2]] == [1, 1] and all(d.dim_param for d in dims[2:])
+
+
+def test_onnx_agrees_with_torch_and_the_check_can_fail(exported):
+    checkpoint, out, _ = exported
+    session = WaypointModel(out).session
+    reference, _ = WaypointNetOnnx.from_checkpoint(checkpoint, exp_mish=False)
+    check = ParityCheck(sizes=((336, 528),), data_root=DATA, real_masks=1, synthetic_masks=1)
+    report = compare(session, reference.net, check)
+    assert report.ok and report.compared == 2
+    assert max(report.max_abs.values()) < check.atol
+    with torch.no_grad():
+        reference.net.estimation_head.bias[1] += 1e-2  # an x offset drifting by 0.04 px
+    drifted = compare(session, reference.net, check)
+    assert not drifted.ok and all("estimation" in f for f in drifted.failures)
+
+
+def test_a_failed_check_publishes_nothing(tmp_path):
+    checkpoint = tiny_checkpoint(tmp_path / "tiny.pt")
+    out = tmp_path / "tiny.onnx"
+    impossible = ParityCheck(sizes=((64, 64),), data_root=None, synthetic_masks=1, atol=-1.0, rtol=0.0)
+    with pytest.raises(CheckFailed, match="disagree"):
+        export_onnx(checkpoint, out, check=impossible)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.pt"]
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint at all")
+    resume_state = tmp_path / "last.pt"
+    torch.save({"model": WaypointNet().state_dict(), "step": 3}, resume_state)
+    cases = [(tmp_path / "missing.pt", "not found"), (junk, "not a torch checkpoint"),
+             (resume_state, "not a headland weights checkpoint")]  # fmt: skip
+    for path, message in cases:
+        assert main([str(path), "--out", str(tmp_path / "x.onnx")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1
+    assert main([str(junk)]) == 2  # --out is required
+    assert not (tmp_path / "x.onnx").exists()
+
+
+def test_wrapper_keeps_the_checkpoint_outputs(tmp_path):
+    checkpoint = tiny_checkpoint(tmp_path / "tiny.pt")
+    fast, _ = WaypointNetOnnx.from_checkpoint(checkpoint)
+    plain, _ = WaypointNetOnnx.from_checkpoint(checkpoint, exp_mish=False)
+    x = torch.from_numpy((np.random.default_rng(0).random((1, 1, 64, 96)) < 0.1).astype(np.float32))
+    with torch.no_grad():
+        for a, b in zip(fast(x), plain(x), strict=True):
+            assert a.shape[2:] == (8, 12)
+            torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)

@@ -1,0 +1,132 @@
+"""Mission files of a planned field: QGC .plan, QGC WPL 110, GeoJSON, report, preview."""
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from pymavlink import mavwp
+
+from headland.edge.georef import GeoTransformer
+from headland.edge.plan import PlanError, plan_mask
+from headland.mission.items import Command
+from headland.mission.rover import RoverConfig
+from headland.models.fields import generate_field
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "vineyard.tif"
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    """The bundled example planned from its generator's ground-truth waypoints (no model)."""
+    field = generate_field(2026, 10, "curved")  # examples/make_field.py
+    out = tmp_path_factory.mktemp("plan") / "vineyard"
+    rover = RoverConfig(implement="servo")
+    result = plan_mask(EXAMPLE, out, lambda rows: (field.waypoints, field.labels), rover)
+    return result, field, rover
+
+
+def test_the_plan_passes_its_checks_and_reports_them(planned):
+    result, field, _ = planned
+    report = json.loads((result.out_dir / "report.json").read_text())
+    assert report["passed"] is True
+    assert set(report["checks"]) >= {"lanes_covered_once", "no_row_crossing", "turn_radius", "inside_fence"}
+    assert report["counts"]["lanes"] == len(field.rows) - 1
+    assert report["route"]["length_m"] > report["route"]["lane_length_m"] > 0
+    assert abs(report["row_spacing"]["m"] - 2.8) < 0.15
+    assert {"read_mask", "waypoints", "lanes", "route", "geodesy", "mission", "write"} <= set(report["timings_s"])
+    preview = cv2.imread(str(result.out_dir / "preview.png"))
+    assert preview is not None and preview.shape[0] > 400
+
+
+def test_plan_file_has_the_fields_qgroundcontrol_reads(planned):
+    result, _, rover = planned
+    plan = json.loads((result.out_dir / "vineyard.plan").read_text())
+    assert plan["fileType"] == "Plan" and plan["version"] == 1 and isinstance(plan["groundStation"], str)
+    mission = plan["mission"]
+    assert mission["version"] == 2 and mission["firmwareType"] == 3 and mission["vehicleType"] == 10
+    assert mission["globalPlanAltitudeMode"] == 1
+    assert len(mission["plannedHomePosition"]) == 3
+    for key in ("cruiseSpeed", "hoverSpeed"):
+        assert isinstance(mission[key], (int, float))
+    for seq, item in enumerate(mission["items"], start=1):
+        assert item["type"] == "SimpleItem" and item["doJumpId"] == seq and item["autoContinue"] is True
+        assert isinstance(item["command"], int) and isinstance(item["frame"], int)
+        assert len(item["params"]) == 7
+        assert item["AltitudeMode"] == 1 and "Altitude" in item and item["AMSLAltAboveTerrain"] is None
+    commands = [it["command"] for it in mission["items"]]
+    lanes = json.loads((result.out_dir / "report.json").read_text())["counts"]["lanes"]
+    servo = [it for it in mission["items"] if it["command"] == Command.DO_SET_SERVO]
+    assert [it["params"][1] for it in servo] == [rover.implement_pwm_on, rover.implement_pwm_off] * lanes
+    assert commands.count(Command.DO_CHANGE_SPEED) == 2 * lanes + 1
+    fence = plan["geoFence"]
+    assert fence["version"] == 2 and fence["circles"] == []
+    (polygon,) = fence["polygons"]
+    assert polygon["inclusion"] is True and polygon["version"] == 1 and len(polygon["polygon"]) >= 3
+    assert plan["rallyPoints"] == {"version": 2, "points": []}
+    lat, lon = mission["items"][1]["params"][4:6]
+    assert 44.0 < lat < 45.5 and 7.0 < lon < 8.5  # UTM 32N near Barolo
+
+
+def test_waypoints_file_loads_in_pymavlink_and_matches_the_plan(planned):
+    result, _, _ = planned
+    loader = mavwp.MAVWPLoader()
+    count = loader.load(str(result.out_dir / "vineyard.waypoints"))
+    plan = json.loads((result.out_dir / "vineyard.plan").read_text())
+    items = plan["mission"]["items"]
+    assert count == len(items) + 1  # plus home at seq 0
+    home = loader.wp(0)
+    assert home.x == pytest.approx(plan["mission"]["plannedHomePosition"][0], abs=1e-7)
+    for seq, item in enumerate(items, start=1):
+        wp = loader.wp(seq)
+        assert wp.seq == seq and wp.command == item["command"] and wp.frame == item["frame"]
+        assert [wp.param1, wp.param2, wp.param3, wp.param4] == pytest.approx(item["params"][:4])
+        assert wp.x == pytest.approx(item["params"][4], abs=1e-7)  # 1e-7 deg: about 1 cm
+        assert wp.y == pytest.approx(item["params"][5], abs=1e-7)
+
+
+def test_geojson_is_wgs84_lon_lat_and_closes_the_fence(planned):
+    result, field, _ = planned
+    collection = json.loads((result.out_dir / "vineyard.geojson").read_text())
+    assert collection["type"] == "FeatureCollection"
+    kinds = [f["properties"]["kind"] for f in collection["features"]]
+    assert kinds.count("waypoint") == len(field.waypoints) and kinds.count("fence") == 1
+    assert {"route", "lane", "turn", "start"} <= set(kinds)
+    for f in collection["features"]:
+        geometry = f["geometry"]
+        coords = np.array(geometry["coordinates"][0] if geometry["type"] == "Polygon" else geometry["coordinates"])
+        coords = coords.reshape(-1, 2)
+        assert np.all((coords[:, 0] > 7.0) & (coords[:, 0] < 8.5))  # longitude first
+        assert np.all((coords[:, 1] > 44.0) & (coords[:, 1] < 45.5))
+        if geometry["type"] == "Polygon":
+            ring = geometry["coordinates"][0]
+            assert ring[0] == ring[-1] and len(ring) >= 4
+            area2 = sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(ring[:-1], ring[1:], strict=True))
+            assert area2 > 0  # counter-clockwise exterior ring (RFC 7946)
+
+
+def test_waypoints_land_where_the_mask_says(planned):
+    result, field, _ = planned
+    collection = json.loads((result.out_dir / "vineyard.geojson").read_text())
+    lonlat = np.array([f["geometry"]["coordinates"] for f in collection["features"]
+                       if f["properties"]["kind"] == "waypoint"])  # fmt: skip
+    from headland.edge.mask_io import read_mask
+
+    back = GeoTransformer(read_mask(EXAMPLE).georef).lonlat_to_pixel(lonlat)
+    assert np.max(np.linalg.norm(back - field.waypoints, axis=1)) < 0.01
+
+
+def test_a_mask_without_georeference_plans_in_metres_only(tmp_path):
+    field = generate_field(2026, 10, "curved")
+    png = tmp_path / "field.png"
+    cv2.imwrite(str(png), np.where(field.mask, 0, 255).astype(np.uint8))
+    detect = lambda rows: (field.waypoints, field.labels)  # noqa: E731
+    with pytest.raises(PlanError, match="no georeference"):
+        plan_mask(png, tmp_path / "out", detect)
+    result = plan_mask(png, tmp_path / "out", detect, gsd_m=0.0873)
+    assert (result.out_dir / "route_local.json").is_file()
+    assert not list(result.out_dir.glob("*.plan"))
+    assert result.report["georeference"]["gnss_output"] is False
+    assert math.isclose(result.report["row_spacing"]["m"], 2.8, rel_tol=0.05)
