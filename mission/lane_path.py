@@ -14,7 +14,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-BAND_SPACINGS = 3.0  # the skeleton is taken over free ground within this many spacings of a row
+BAND_SPACINGS = 1.5  # the skeleton is taken over free ground within this many spacings of a row
 CENTRED = 0.6  # skeleton pixels further than this many spacings from a row are not lane middles
 OFF_CENTRE_COST = 10.0
 

@@ -95,28 +95,28 @@ def _densify(points: np.ndarray, step: float) -> np.ndarray:
 def field_fence(rows: np.ndarray, margin_px: float, tolerance_px: float) -> np.ndarray:
     """Inclusion polygon: the convex hull of the rows grown by ``margin_px``, with few vertices.
 
-    Growing a convex polygon keeps it convex, so the hull of the grown outline is the fence; its
-    vertices are then thinned so that the polygon moves by no more than ``tolerance_px`` (outwards).
+    The grown hull is the hull of a circle of the margin around every hull vertex (a Minkowski sum);
+    its vertices are then thinned so that the polygon moves by no more than ``tolerance_px``.
     """
     ys, xs = np.nonzero(rows)
-    hull = cv2.convexHull(np.stack([xs, ys], 1).astype(np.int32))
-    pad = int(math.ceil(margin_px)) + 2
-    h, w = rows.shape
-    canvas = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
-    cv2.fillConvexPoly(canvas, hull + pad, 1)
-    k = 2 * int(math.ceil(margin_px)) + 1
-    canvas = cv2.dilate(canvas, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    contours, _ = cv2.findContours(canvas, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    outline = cv2.convexHull(max(contours, key=cv2.contourArea))
-    polygon = cv2.approxPolyDP(outline, tolerance_px, True).reshape(-1, 2).astype(float) - pad
+    hull = cv2.convexHull(np.stack([xs, ys], 1).astype(np.float32)).reshape(-1, 2).astype(float)
+    angles = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    circle = margin_px * np.stack([np.cos(angles), np.sin(angles)], 1)
+    grown = cv2.convexHull((hull[:, None, :] + circle[None]).reshape(-1, 2).astype(np.float32))
+    polygon = cv2.approxPolyDP(grown, tolerance_px, True).reshape(-1, 2).astype(float)
     # Thinning cuts corners inwards by up to the tolerance: push every vertex out by as much.
     centre = polygon.mean(axis=0)
     return polygon + tolerance_px * np.array([_unit(p - centre) for p in polygon])
 
 
 def _inside(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
-    contour = polygon.astype(np.float32).reshape(-1, 1, 2)
-    return np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), False) >= 0 for x, y in points])
+    """Which points lie inside the convex polygon (the fence is convex by construction)."""
+    nxt = np.roll(polygon, -1, axis=0)
+    winding = np.sign(np.sum(polygon[:, 0] * nxt[:, 1] - nxt[:, 0] * polygon[:, 1]))
+    edges = nxt - polygon
+    rel = np.asarray(points, float)[:, None, :] - polygon[None]
+    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
+    return np.all(winding * cross >= 0, axis=1)
 
 
 def _choose_start(pairing: LanePairing, order: list[int], rover: RoverConfig, home_px, shape):

@@ -1,0 +1,94 @@
+"""Time of each stage of `headland plan`, and the turn overhead of adjacent and skip lane orders.
+
+    python bench/plan.py [--model models/clusterway.onnx]
+
+The bundled example runs the whole job with the model (when given and present). The generated
+fields of 10, 50 and 200 rows (200 rows on a 3200 px canvas) use their ground-truth waypoints, so
+the figures are those of the geometry, not of the network. Rows 2.8 m apart; rover 1.0 m wide.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from headland.edge.georef import Georef, write_geotiff
+from headland.edge.plan import DEFAULT_MODEL, model_detector, plan_mask
+from headland.mission.lanes import pair_lanes
+from headland.mission.route import plan_route
+from headland.mission.rover import RoverConfig
+from headland.models.fields import FieldConfig, generate_field
+
+ROOT = Path(__file__).resolve().parents[1]
+SPACING_M = 2.8
+STAGES = ("read_mask", "waypoints", "lanes", "route", "geodesy", "mission", "write")
+
+
+def field_with_rows(rows: int):
+    size = 800 if rows <= 50 else 3200
+    cfg = FieldConfig(size=size, border=size // 20, rows=(rows, rows), quad_border_prob=0.0)
+    for index in range(50):
+        field = generate_field(7, index, "straight", cfg)
+        if len(field.rows) == rows:
+            return field
+    raise RuntimeError(f"no straight field of {rows} rows in 50 draws")
+
+
+def print_stages(name: str, timings: dict) -> None:
+    cells = " ".join(f"{timings.get(s, float('nan')) * 1000:8.1f}" for s in STAGES)
+    total = sum(timings.values()) * 1000
+    print(f"{name:28s} {cells} {total:9.1f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    args = parser.parse_args()
+
+    print("stage times, ms")
+    print(f"{'field':28s} " + " ".join(f"{s[:8]:>8s}" for s in STAGES) + f" {'total':>9s}")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if args.model.is_file():
+            from headland.edge.inference import WaypointModel
+
+            detect = model_detector(WaypointModel(args.model, threads=1))
+            result = plan_mask(ROOT / "examples" / "vineyard.tif", tmp / "example", detect)
+            print_stages("example (model, 1 thread)", result.timings_s)
+        for rows in (10, 50, 200):
+            field = field_with_rows(rows)
+            gsd = SPACING_M / field.spacing
+            path = tmp / f"rows{rows}.tif"
+            write_geotiff(path, field.mask, Georef((gsd, 0, 400000.0, 0, -gsd, 5000000.0), "EPSG:32632"))
+            result = plan_mask(path, tmp / f"rows{rows}", lambda _, f=field: (f.waypoints, f.labels))
+            print_stages(f"{rows} rows ({field.mask.shape[0]} px, truth)", result.timings_s)
+
+        print("\nturn overhead: route length / sum of lane lengths - 1")
+        print(
+            f"{'field':14s} {'order':>22s} {'lane jump':>9s} {'lanes m':>9s} {'route m':>9s} {'overhead':>9s}"
+        )
+        for rows in (10, 50):
+            field = field_with_rows(rows)
+            m_per_px = SPACING_M / field.spacing
+            pairing = pair_lanes(field.waypoints, field.labels)
+            for radius in (1.2, 1.5, 3.0):
+                rover = RoverConfig(turning_radius_m=radius)
+                start = time.perf_counter()
+                route = plan_route(field.mask, pairing, m_per_px, rover)
+                lanes, total = route.length_m(("lane",)), route.length_m()
+                order = "adjacent" if route.lane_jump == 1 else f"skip (R {radius} m)"
+                print(
+                    f"{rows:3d} rows      {order:>22s} {route.lane_jump:9d} {lanes:9.0f} {total:9.0f} "
+                    f"{total / lanes - 1:9.1%}   ({time.perf_counter() - start:.2f} s, checks "
+                    f"{'pass' if route.passed else 'FAIL'})"
+                )
+    print(f"\nrow spacing {SPACING_M} m; lane jump 1 when 2 R <= spacing")
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()
