@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from headland.edge.grid import cell_of
 
@@ -228,11 +229,8 @@ def _inside_convex(points: np.ndarray, polygon: np.ndarray, margin: float) -> bo
 
 def _rows_keep_apart(rows: list[np.ndarray], min_gap: float) -> bool:
     """Whether every pair of neighbouring rows stays at least ``min_gap`` px apart."""
-    for a, b in zip(rows[:-1], rows[1:], strict=True):
-        gap = np.min(np.linalg.norm(a[::3, None] - b[None, ::3], axis=2))
-        if gap < min_gap:
-            return False
-    return True
+    pairs = zip(rows[:-1], rows[1:], strict=True)
+    return all(cKDTree(b[::3]).query(a[::3])[0].min() >= min_gap for a, b in pairs)
 
 
 def _resample(polyline: np.ndarray, step: float = 1.0) -> np.ndarray:
