@@ -165,6 +165,7 @@ def _add_train(sub) -> None:
         ("budget-min", float, "stop after this many minutes of training, resumable (default: none)"),
         ("budget-steps", int, "stop after this many steps of this run, resumable (default: none)"),
         ("threads", _positive_int, "torch threads (default: 2)"),
+        ("init-from", str, "a fresh run starts from these weights, e.g. an earlier best_stage2.pt"),
         ("seed", int, "seed of the crop sampling and initialisation"),
     ]:
         p.add_argument(f"--{name}", dest=name.replace("-", "_"), type=kind, default=None, help=text)

@@ -56,6 +56,7 @@ class TrainConfig:
     checkpoint_every: int = 100
     budget_min: float = 0.0  # stop (resumably) after this many minutes; 0 = no budget
     budget_steps: int = 0  # stop (resumably) after this many steps of this invocation; 0 = none
+    init_from: str = ""  # a fresh run starts from these weights (e.g. an earlier best_stage2.pt)
     threads: int = 2
     seed: int = 0
 
@@ -211,6 +212,9 @@ def train(cfg: TrainConfig) -> Path:
         rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
         print(f"resuming {last} at step {step} (stage {_stage(cfg, step)}), {wall / 60:.1f} min trained")
+    elif cfg.init_from:
+        model.load_state_dict(load_weights(Path(cfg.init_from))[0].state_dict())
+        print(f"starting from the weights of {cfg.init_from}")
     (run / "config.json").write_text(json.dumps(asdict(cfg), indent=2))
 
     train_bank = FieldBank(field_folder(cfg, "train"))

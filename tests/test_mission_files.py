@@ -36,7 +36,9 @@ def test_the_plan_passes_its_checks_and_reports_them(planned):
     assert report["counts"]["lanes"] == len(field.rows) - 1
     assert report["route"]["length_m"] > report["route"]["lane_length_m"] > 0
     assert abs(report["row_spacing"]["m"] - 2.8) < 0.15
-    assert {"read_mask", "waypoints", "lanes", "route", "geodesy", "mission", "write"} <= set(report["timings_s"])
+    assert {"read_mask", "waypoints", "lanes", "route", "geodesy", "mission", "write"} <= set(
+        report["timings_s"]
+    )
     preview = cv2.imread(str(result.out_dir / "preview.png"))
     assert preview is not None and preview.shape[0] > 400
 
@@ -96,7 +98,9 @@ def test_geojson_is_wgs84_lon_lat_and_closes_the_fence(planned):
     assert {"route", "lane", "turn", "start"} <= set(kinds)
     for f in collection["features"]:
         geometry = f["geometry"]
-        coords = np.array(geometry["coordinates"][0] if geometry["type"] == "Polygon" else geometry["coordinates"])
+        coords = np.array(
+            geometry["coordinates"][0] if geometry["type"] == "Polygon" else geometry["coordinates"]
+        )
         coords = coords.reshape(-1, 2)
         assert np.all((coords[:, 0] > 7.0) & (coords[:, 0] < 8.5))  # longitude first
         assert np.all((coords[:, 1] > 44.0) & (coords[:, 1] < 45.5))
@@ -110,8 +114,13 @@ def test_geojson_is_wgs84_lon_lat_and_closes_the_fence(planned):
 def test_waypoints_land_where_the_mask_says(planned):
     result, field, _ = planned
     collection = json.loads((result.out_dir / "vineyard.geojson").read_text())
-    lonlat = np.array([f["geometry"]["coordinates"] for f in collection["features"]
-                       if f["properties"]["kind"] == "waypoint"])  # fmt: skip
+    lonlat = np.array(
+        [
+            f["geometry"]["coordinates"]
+            for f in collection["features"]
+            if f["properties"]["kind"] == "waypoint"
+        ]
+    )
     from headland.edge.mask_io import read_mask
 
     back = GeoTransformer(read_mask(EXAMPLE).georef).lonlat_to_pixel(lonlat)
