@@ -198,6 +198,24 @@ def _add_evaluate(sub) -> None:
     p.set_defaults(run=_cmd_evaluate)
 
 
+def _add_daemon(sub) -> None:
+    from headland.edge.daemon_cli import add_daemon_arguments, run_daemon_command  # heavy imports run later
+
+    p = sub.add_parser(
+        "daemon", help="watch an inbox folder and plan every mask dropped there (systemd service)"
+    )
+    add_daemon_arguments(p)
+    p.set_defaults(run=run_daemon_command)
+
+
+def _add_status(sub) -> None:
+    from headland.edge.daemon_cli import add_status_arguments, run_status_command
+
+    p = sub.add_parser("status", help="what the edge daemon is doing (reads its status.json)")
+    add_status_arguments(p)
+    p.set_defaults(run=run_status_command)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="headland", description="crop-row masks to rover missions")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -205,6 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_generate(sub)
     _add_train(sub)
     _add_evaluate(sub)
+    _add_daemon(sub)
+    _add_status(sub)
     return parser
 
 

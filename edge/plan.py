@@ -32,6 +32,10 @@ from headland.mission.rover import RoverConfig
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "clusterway.onnx"
 
 
+# A 200-row field has 400 lane ends; thousands mean noise, and pairing them would take minutes.
+MAX_WAYPOINTS = 2000
+
+
 class PlanError(ValueError):
     """The mask cannot be planned: the message names the file and says why (exit code 2)."""
 
@@ -96,6 +100,11 @@ def plan_mask(
 
     with _stage(timings, "waypoints"):
         xy, labels = detect(mask.rows)
+    if len(xy) > MAX_WAYPOINTS:
+        raise PlanError(
+            f"{mask_path}: {len(xy)} waypoints found, more than {MAX_WAYPOINTS}: "
+            "this does not look like a crop-row mask at the trained scale"
+        )
     with _stage(timings, "lanes"):
         pairing = pair_lanes(xy, labels)
     if len(pairing.lanes) < 2:
