@@ -216,6 +216,14 @@ def _add_status(sub) -> None:
     p.set_defaults(run=run_status_command)
 
 
+def _add_upload(sub) -> None:
+    from headland.mission.mavlink_cli import add_upload_arguments, run_upload_command
+
+    p = sub.add_parser("upload", help="upload a QGroundControl .plan to the rover over MAVLink and verify it")
+    add_upload_arguments(p)
+    p.set_defaults(run=run_upload_command)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="headland", description="crop-row masks to rover missions")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -223,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_generate(sub)
     _add_train(sub)
     _add_evaluate(sub)
+    _add_upload(sub)
     _add_daemon(sub)
     _add_status(sub)
     return parser

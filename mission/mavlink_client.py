@@ -1,0 +1,206 @@
+"""Mission, fence and rally transfers with an autopilot over the MAVLink mission protocol.
+
+Upload (mavlink_item_sender): MISSION_COUNT, then the vehicle asks for each item and is answered
+with MISSION_ITEM_INT; MISSION_ACK ends it. Download (mavlink_item_reader): MISSION_REQUEST_LIST ->
+MISSION_COUNT -> MISSION_REQUEST_INT per item -> MISSION_ITEM_INT, and the ground station ends it
+with MISSION_ACK. Clear: MISSION_CLEAR_ALL -> MISSION_ACK. Every wait is bounded: a lost message is
+sent again after the link's resend interval, and a vehicle that says nothing that moves a transfer
+on for `silence_timeout` fails it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from headland.mission.items import MissionItem, MissionType
+from headland.mission.link_timing import ResendTimer
+from headland.mission.mavlink_item_reader import ACCEPTED, Requester, TransferFailed, read_items, refusal
+from headland.mission.mavlink_item_sender import ItemSender, UploadRefused, UploadSilent
+from headland.mission.mavlink_link import VehicleLink
+from headland.mission.mavlink_verify import first_difference
+
+Progress = Callable[[str, int, int], None]
+"""progress(stage, done, total), e.g. ("upload mission", 120, 500); for a progress bar."""
+
+
+@dataclass
+class TransferResult:
+    """What one upload, download or clear of one mission type came to.
+
+    `items` is the read-back (after a verified upload) or the download; `retransmissions` counts
+    messages sent more than once, whether on our timeout or because the vehicle asked again.
+    """
+
+    ok: bool
+    message: str
+    mission_type: MissionType
+    retransmissions: int = 0
+    elapsed: float = 0.0
+    items: list[MissionItem] = field(default_factory=list)
+
+
+def _partial(sender: ItemSender) -> str:
+    """What a broken-off upload may have left on the vehicle: items are stored as they arrive."""
+    if not sender.sent_at:
+        return "nothing was stored"
+    kind = sender.mission_type.name.lower()
+    sent = f"{len(sender.sent_at)} of {len(sender.items)} items sent"
+    return f"the {kind} on the vehicle may be partial ({sent}): upload again"
+
+
+def _unconfirmed(mission_type: MissionType) -> str:
+    kind = mission_type.name.lower()
+    return f"the {kind} on the vehicle may be partial; read it back before use or upload again"
+
+
+class MissionClient:
+    """Uploads, downloads and clears missions, fences and rally points on the link's autopilot.
+
+    silence_timeout: seconds the vehicle may go without moving a transfer on before it fails (and
+    at least MIN_RESENDS resends: on a slow, lossy link a few seconds can hold too few tries).
+    resend_min / resend_max: bounds of the resend interval, which follows the measured round trip.
+    no_space_grace: a freshly booted ArduPilot answers NO_SPACE until its mission storage is ready;
+    MISSION_COUNT is sent again for this many seconds before NO_SPACE counts as a real refusal.
+    final_ack_wait: after the last item, how long to wait for the final MISSION_ACK; when that ACK
+    is lost, a verified upload lets the read-back decide.
+    """
+
+    def __init__(
+        self,
+        link: VehicleLink,
+        *,
+        silence_timeout: float = 5.0,
+        resend_min: float = 0.01,
+        resend_max: float = 1.0,
+        no_space_grace: float = 3.0,
+        final_ack_wait: float = 2.0,
+        progress: Progress | None = None,
+    ) -> None:
+        self.link = link
+        self.silence_timeout = silence_timeout
+        self.final_ack_wait = final_ack_wait
+        self.no_space_grace = no_space_grace
+        self.progress = progress
+        # One timer for all transfers: what one learns about the link, the next one uses.
+        self.timer = ResendTimer(minimum=resend_min, maximum=resend_max)
+        self._retransmissions = 0
+
+    def upload(
+        self, items: list[MissionItem], mission_type: MissionType = MissionType.MISSION
+    ) -> TransferResult:
+        """Send `items` (seq = index); ok when the autopilot ACCEPTED them (no read-back)."""
+
+        def transfer() -> list[MissionItem]:
+            if not self._upload(items, mission_type):
+                raise TransferFailed(
+                    f"all {len(items)} {mission_type.name.lower()} items were sent but the autopilot never "
+                    f"confirmed them (no final MISSION_ACK): {_unconfirmed(mission_type)}"
+                )
+            return []
+
+        return self._run(mission_type, transfer)
+
+    def download(self, mission_type: MissionType = MissionType.MISSION) -> TransferResult:
+        """Read the vehicle's items of one mission type."""
+        return self._run(mission_type, lambda: self._download(mission_type, "download"))
+
+    def clear(self, mission_type: MissionType = MissionType.MISSION, verify: bool = True) -> TransferResult:
+        """MISSION_CLEAR_ALL for one type; with `verify`, read back that nothing is left.
+
+        ArduPilot keeps its home as mission item 0 after a clear, so one MISSION item may remain.
+        """
+        return self._run(mission_type, lambda: self._clear(mission_type, verify))
+
+    def upload_verified(
+        self, items: list[MissionItem], mission_type: MissionType = MissionType.MISSION
+    ) -> TransferResult:
+        """Upload, read back and compare item by item; ok only when the read-back matches."""
+        return self._run(mission_type, lambda: self._upload_verified(items, mission_type))
+
+    def _run(self, mission_type: MissionType, transfer: Callable[[], list[MissionItem]]) -> TransferResult:
+        start = time.monotonic()
+        self._retransmissions = 0
+        try:
+            items, ok, message = transfer(), True, "ok"
+        except TransferFailed as err:
+            items, ok, message = [], False, str(err)
+        elapsed = time.monotonic() - start
+        return TransferResult(ok, message, mission_type, self._retransmissions, elapsed, items)
+
+    def _upload_verified(self, items: list[MissionItem], mission_type: MissionType) -> list[MissionItem]:
+        kind = mission_type.name.lower()
+        # Whether the final MISSION_ACK got through does not matter here: the read-back decides.
+        confirmed = self._upload(items, mission_type)
+        try:
+            read_back = self._download(mission_type, "read back")
+        except TransferFailed as err:
+            if confirmed:
+                raise
+            raise TransferFailed(
+                f"{err}, and the upload was never confirmed: {_unconfirmed(mission_type)}"
+            ) from None
+        difference = first_difference(items, read_back, mission_type)
+        if difference is not None:
+            raise TransferFailed(f"{kind} upload not verified: {difference}")
+        return read_back
+
+    def _upload(self, items: list[MissionItem], mission_type: MissionType) -> bool:
+        """One upload (see ItemSender); True when confirmed by the final ACK, False when that ACK was lost."""
+        kind = mission_type.name.lower()
+        progress = self.progress
+        sender = ItemSender(
+            self.link, self.timer, items, mission_type, silence_timeout=self.silence_timeout,
+            final_ack_wait=self.final_ack_wait, no_space_grace=self.no_space_grace,
+            progress=(lambda done, total: progress(f"upload {kind}", done, total)) if progress else None,
+        )  # fmt: skip
+        try:
+            return sender.run()
+        except UploadRefused as refused:
+            raise TransferFailed(
+                f"{refusal(refused.result, f'the {kind} upload')}: {_partial(sender)}"
+            ) from None
+        except UploadSilent:
+            silent = f"nothing for {self.silence_timeout:g} s"
+            raise TransferFailed(
+                f"autopilot stopped answering during the {kind} upload ({silent}): {_partial(sender)}"
+            ) from None
+        finally:
+            self._retransmissions += sender.retransmissions
+
+    def _download(self, mission_type: MissionType, stage: str) -> list[MissionItem]:
+        stage = f"{stage} {mission_type.name.lower()}"
+        progress = self.progress
+        requester = Requester(self.link, self.timer, self.silence_timeout)
+        try:
+            report = (lambda done, total: progress(stage, done, total)) if progress else None
+            return read_items(requester, mission_type, report)
+        finally:
+            self._retransmissions += requester.retransmissions
+
+    def _clear(self, mission_type: MissionType, verify: bool) -> list[MissionItem]:
+        kind = mission_type.name.lower()
+        link = self.link
+        requester = Requester(link, self.timer, self.silence_timeout)
+
+        def send() -> None:
+            link.mav.mission_clear_all_send(link.target_system, link.target_component, mission_type)
+
+        def take_ack(msg: mavlink2.MAVLink_message) -> bool | None:
+            requester.refuse_error_ack(msg, f"the {kind} clear")
+            return True if msg.type == ACCEPTED else None
+
+        try:
+            requester.ask(send, take_ack, {"MISSION_ACK"}, mission_type, f"{kind} clear")
+        finally:
+            self._retransmissions += requester.retransmissions
+        if not verify:
+            return []
+        left = self._download(mission_type, "read back")
+        allowed = 1 if mission_type == MissionType.MISSION else 0  # ArduPilot's home stays at seq 0
+        if len(left) > allowed:
+            raise TransferFailed(f"{kind} clear not verified: {len(left)} items are still on the vehicle")
+        return left

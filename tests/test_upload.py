@@ -1,0 +1,177 @@
+"""Upload, download and clear against MAVSDK's MissionRawServer as the vehicle, through a lossy link.
+
+Each test gets a fresh MAVSDK autopilot on a free loopback UDP port (after a broken-off transfer
+MAVSDK stays busy for seconds) and a LossyLink proxy between it and the ground station that drops
+`loss` of the packets in each direction and duplicates and reorders a further loss/5 each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from headland.mission.items import Command, Frame, MissionItem, MissionType
+from headland.mission.lossy_link import LOOPBACK, LossyLink, free_udp_port
+from headland.mission.mavlink_cli import add_upload_arguments, run_upload_command
+from headland.mission.mavlink_client import MissionClient
+from headland.mission.mavlink_link import VehicleLink
+from headland.mission.mavlink_upload import upload
+from headland.mission.mavlink_verify import item_difference
+
+# MAVSDK (the vehicle peer) is a test dependency: without it these tests skip rather than error.
+sim = pytest.importorskip("headland.mission.mavlink_sim_vehicle", reason="needs the mavsdk package")
+MavsdkVehicle = sim.MavsdkVehicle
+
+LOSSES = [0.0, 0.1, 0.3]
+
+
+def field_mission(n: int) -> list[MissionItem]:
+    """n items as headland writes them: home, then waypoints along rows, implement on / off, speed."""
+    items = [MissionItem(Command.NAV_WAYPOINT, Frame.GLOBAL, lat=45.0700000, lon=7.6100000, alt=0.0)]
+    for i in range(1, n):
+        if i % 50 == 1:
+            items.append(MissionItem(Command.DO_CHANGE_SPEED, params=(1.0, 1.2 + (i % 3) * 0.1, -1.0, 0.0)))
+        elif i % 25 == 0:
+            items.append(MissionItem(Command.DO_SET_SERVO, params=(9.0, 1100.0 + 800.0 * (i % 2), 0.0, 0.0)))
+        else:
+            row, along = divmod(i, 50)
+            items.append(MissionItem(
+                Command.NAV_WAYPOINT, params=(0.0, 0.0, 0.0, math.nan),
+                lat=45.0700000 + along * 3.3e-6 + 1e-7 * (i % 7), lon=7.6100000 + row * 2.7e-5, alt=0.5,
+            ))  # fmt: skip
+    return items
+
+
+def fence_square() -> list[MissionItem]:
+    corners = [(45.0695, 7.6095), (45.0695, 7.6130), (45.0720, 7.6130), (45.0720, 7.6095)]
+    return [
+        MissionItem(Command.NAV_FENCE_POLYGON_VERTEX_INCLUSION, 5, (4.0, 0.0, 0.0, 0.0), la, lo)
+        for la, lo in corners
+    ]
+
+
+@pytest.fixture
+def vehicle() -> Iterator[sim.MavsdkVehicle]:
+    with MavsdkVehicle() as v:
+        yield v
+
+
+def lossy(vehicle: sim.MavsdkVehicle, loss: float, seed: int) -> LossyLink:
+    return LossyLink(
+        vehicle.port, drop=loss, duplicate=loss / 5, reorder=loss / 5, seed=seed, max_seconds=120
+    )
+
+
+def connect(proxy: LossyLink) -> VehicleLink:
+    link = VehicleLink(f"udpout:{LOOPBACK}:{proxy.client_port}")
+    link.wait_heartbeat(10.0)  # MAVSDK beats at 1 Hz; at 30% loss a few may be lost
+    return link
+
+
+def same(a: list[MissionItem], b: list[MissionItem], mission_type: MissionType) -> bool:
+    """Item by item including seq 0 (MAVSDK, unlike ArduPilot, returns the uploaded home as sent)."""
+    pairs = zip(a, b, strict=True) if len(a) == len(b) else []
+    return len(a) == len(b) and all(item_difference(x, y, mission_type) is None for x, y in pairs)
+
+
+@pytest.mark.parametrize("loss", LOSSES)
+def test_mission_of_500_items_uploads_and_reads_back(vehicle, loss):
+    mission = field_mission(500)
+    with lossy(vehicle, loss, seed=int(loss * 100)) as proxy, connect(proxy) as link:
+        # upload, then download and compare; the final ACK may be lost, so the read-back decides
+        result = MissionClient(link).upload_verified(mission)
+    assert result.ok, result.message
+    assert same(mission, result.items, MissionType.MISSION)
+    assert vehicle.stored_counts == [500]  # MAVSDK's own record of what it stored
+    if loss:
+        assert proxy.uplink.stats.dropped > 0 and proxy.downlink.stats.dropped > 0
+        assert proxy.uplink.stats.duplicated + proxy.uplink.stats.reordered > 0
+        assert result.retransmissions > 0
+    else:  # a loaded CPU can delay an answer past the 10 ms resend floor now and then, no more
+        assert result.retransmissions < 25
+
+
+@pytest.mark.parametrize("loss", LOSSES)
+def test_fence_and_rally_round_trip_then_clear(vehicle, loss):
+    fence = fence_square()
+    rally = [
+        MissionItem(Command.NAV_RALLY_POINT, Frame.GLOBAL_RELATIVE_ALT, lat=45.0698, lon=7.6098, alt=5.0)
+    ]
+    with lossy(vehicle, loss, seed=7 + int(loss * 100)) as proxy, connect(proxy) as link:
+        client = MissionClient(link)
+        fenced = client.upload_verified(fence, MissionType.FENCE)
+        rallied = client.upload_verified(rally, MissionType.RALLY)
+        mission = client.upload_verified(field_mission(20))
+        cleared = [client.clear(t) for t in MissionType]
+        after = [client.download(t) for t in MissionType]
+    assert fenced.ok and rallied.ok and mission.ok, (fenced.message, rallied.message, mission.message)
+    assert same(fence, fenced.items, MissionType.FENCE) and same(rally, rallied.items, MissionType.RALLY)
+    assert all(c.ok for c in cleared), [c.message for c in cleared]
+    assert all(a.ok and a.items == [] for a in after), [a.message for a in after]
+
+
+def test_upload_reports_progress_and_verifies_each_type(vehicle):
+    seen: list[tuple[str, int, int]] = []
+    with lossy(vehicle, 0.1, seed=3) as proxy:
+        result = upload(
+            f"udpout:{LOOPBACK}:{proxy.client_port}", field_mission(60), fence_square(), None,
+            progress=lambda stage, done, total: seen.append((stage, done, total)), heartbeat_timeout=10.0,
+        )  # fmt: skip
+    assert result.ok, result.message
+    assert [t.mission_type for t in result.transfers] == [MissionType.MISSION, MissionType.FENCE]
+    assert len(result.read_back(MissionType.MISSION)) == 60
+    assert "verified by read-back" in result.message
+    uploads = [done for stage, done, total in seen if stage == "upload mission"]
+    assert uploads == sorted(uploads) and uploads[-1] == 60
+    assert ("read back fence", 4, 4) in seen
+
+
+def _plan_file(folder: Path, waypoints: list[tuple[float, float]]) -> Path:
+    items = [{"type": "SimpleItem", "command": 16, "frame": 3, "params": [0, 0, 0, None, la, lo, 1.0],
+              "autoContinue": True, "doJumpId": i + 1} for i, (la, lo) in enumerate(waypoints)]  # fmt: skip
+    doc = {
+        "fileType": "Plan", "version": 1, "groundStation": "headland",
+        "mission": {"version": 2, "firmwareType": 3, "vehicleType": 10, "cruiseSpeed": 1.5, "hoverSpeed": 1,
+                    "globalPlanAltitudeMode": 1, "plannedHomePosition": [45.07, 7.61, 230.0], "items": items},
+        "geoFence": {"version": 2, "circles": [],
+                     "polygons": [{"inclusion": True, "version": 1,
+                                   "polygon": [[45.069, 7.609], [45.069, 7.613], [45.072, 7.613]]}]},
+        "rallyPoints": {"version": 2, "points": [[45.0698, 7.6098, 5.0]]},
+    }  # fmt: skip
+    path = folder / "field.plan"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _cli(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="headland upload")
+    add_upload_arguments(parser)
+    return run_upload_command(parser.parse_args(argv))
+
+
+def test_cli_uploads_a_plan_folder_and_exits_0(vehicle, tmp_path, capsys):
+    _plan_file(tmp_path, [(45.0701 + i * 1e-5, 7.6101) for i in range(30)])
+    code = _cli(
+        [str(tmp_path), "--to", vehicle.connection, "--fence", "--rally", "--heartbeat-timeout", "10"]
+    )
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "mission 31 items, fence 3 items, rally 1 items uploaded and verified" in out.out
+    assert vehicle.stored_counts[0] == 31
+
+
+def test_cli_exit_codes_for_bad_input_and_failed_upload(tmp_path, capsys):
+    assert _cli([str(tmp_path), "--to", "udpout:127.0.0.1:9"]) == 2  # no .plan in the folder
+    assert "exactly one .plan" in capsys.readouterr().err
+    plan = _plan_file(tmp_path, [(45.0701, 7.6101)])
+    assert _cli([str(plan), "--to", "/dev/ttyACM0,fast"]) == 2  # baud rate is not a number
+    err = capsys.readouterr().err
+    assert "baud rate 'fast'" in err and len(err.strip().splitlines()) == 1
+    no_vehicle = f"udpout:127.0.0.1:{free_udp_port()}"
+    assert _cli([str(plan), "--to", no_vehicle, "--heartbeat-timeout", "0.3"]) == 1
+    assert "no HEARTBEAT" in capsys.readouterr().err
