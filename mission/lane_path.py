@@ -136,7 +136,7 @@ def end_direction(points: np.ndarray, at_start: bool, span_px: float) -> np.ndar
     return v if at_start else -v
 
 
-def _row_beside(rows: np.ndarray, origin: np.ndarray, direction: np.ndarray, reach: float) -> bool:
+def row_beside(rows: np.ndarray, origin: np.ndarray, direction: np.ndarray, reach: float) -> bool:
     """Whether a row pixel lies within ``reach`` px of ``origin`` along ``direction``."""
     t = np.arange(1.0, reach, 0.5)
     xy = np.rint(origin + t[:, None] * direction).astype(int)
@@ -160,6 +160,6 @@ def headland_point(
     normal = np.array([-outward[1], outward[0]])
     for t in np.arange(0.0, max_px + 1e-9, 1.0):
         p = lane_end + t * outward
-        if not _row_beside(rows, p, normal, spacing_px) and not _row_beside(rows, p, -normal, spacing_px):
+        if not row_beside(rows, p, normal, spacing_px) and not row_beside(rows, p, -normal, spacing_px):
             return lane_end + min(t + extra_px, max_px) * outward
     return lane_end + max_px * outward

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from headland.mission.lane_path import row_beside
+
 
 @dataclass(frozen=True)
 class Lane:
@@ -87,6 +89,31 @@ def _align(pa: np.ndarray, pb: np.ndarray, gap: float, shift=None) -> list[tuple
         else:
             j -= 1
     return pairs[::-1]
+
+
+def lanes_between_rows(pairing: LanePairing, rows: np.ndarray) -> LanePairing:
+    """Keep the lanes that have a crop row on both sides; the others' ends become unpaired.
+
+    A detection beside the last row, or around a lone row, pairs up like a lane but has no second
+    row to drive along: looked at across the lane near both ends and at the middle of its chord
+    (a curved lane bulges away from its chord there), a lane shows rows within 1.5 spacings on
+    both sides at least twice.
+    """
+    kept, dropped = [], []
+    reach = 1.5 * pairing.spacing_px
+    for lane in pairing.lanes:
+        along = lane.end_px - lane.start_px
+        normal = np.array([-along[1], along[0]]) / max(float(np.linalg.norm(along)), 1e-9)
+        both = sum(
+            row_beside(rows, lane.start_px + t * along, normal, reach)
+            and row_beside(rows, lane.start_px + t * along, -normal, reach)
+            for t in (0.1, 0.5, 0.9)
+        )
+        (kept if both >= 2 else dropped).append(lane)
+    lanes = [Lane(k, lane.start_px, lane.end_px) for k, lane in enumerate(kept)]
+    loose = [p for lane in dropped for p in (lane.start_px, lane.end_px)]
+    unpaired = np.concatenate([pairing.unpaired_px, np.array(loose).reshape(-1, 2)])
+    return LanePairing(lanes, unpaired, pairing.spacing_px)
 
 
 def lanes_to_skip(spacing_m: float, turning_radius_m: float) -> int:

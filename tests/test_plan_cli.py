@@ -38,11 +38,18 @@ def test_the_bundled_example_plans_end_to_end_with_the_shipped_model(tmp_path):
     assert (run.returncode == 0) == report["passed"]
 
 
-def _png_header_only(path: Path, width: int, height: int) -> None:
+def _png_bomb(path: Path, width: int, height: int) -> None:
+    """A well-formed PNG that declares width x height pixels: IHDR, one tiny IDAT, IEND."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
-    chunk = b"IHDR" + ihdr
     path.write_bytes(
-        b"\x89PNG\r\n\x1a\n" + struct.pack(">I", len(ihdr)) + chunk + struct.pack(">I", zlib.crc32(chunk))
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", zlib.compress(b"\0" * 64))
+        + chunk(b"IEND", b"")
     )
 
 
@@ -56,7 +63,7 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
     cases["truncated"] = (tmp_path / "half.png", "")
     (tmp_path / "empty.png").write_bytes(b"")
     cases["empty"] = (tmp_path / "empty.png", "empty")
-    _png_header_only(tmp_path / "bomb.png", 60000, 60000)
+    _png_bomb(tmp_path / "bomb.png", 60000, 60000)
     cases["decompression bomb"] = (tmp_path / "bomb.png", "pixels")
     cv2.imwrite(str(tmp_path / "bare.png"), np.full((800, 800), 255, np.uint8))
     cases["no rows"] = (tmp_path / "bare.png", "row")

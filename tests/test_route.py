@@ -113,3 +113,20 @@ def test_dubins_paths_end_at_the_goal_pose():
             x, y, h = path.pose_at(path.length)
             assert math.hypot(x - goal[0], y - goal[1]) < 1e-9
             assert abs(math.remainder(h - goal[2], 2 * math.pi)) < 1e-9
+
+
+def test_only_lanes_with_rows_on_both_sides_are_kept():
+    from headland.mission.lanes import lanes_between_rows
+
+    for kind in ("straight", "curved"):
+        field = generate_field(77, 1, kind)
+        pairing = pair_lanes(field.waypoints, field.labels)
+        assert len(lanes_between_rows(pairing, field.mask).lanes) == len(pairing.lanes)
+    # Detections along both sides of a lone row look like two lanes but have one row only.
+    rows = np.zeros((200, 400), bool)
+    rows[99:102, 50:350] = True
+    xy = np.array([[50, 90], [350, 90], [50, 110], [350, 110]], float)
+    pairing = pair_lanes(xy, np.array([0, 1, 0, 1]))
+    assert len(pairing.lanes) == 2
+    kept = lanes_between_rows(pairing, rows)
+    assert kept.lanes == [] and len(kept.unpaired_px) == 4

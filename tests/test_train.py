@@ -3,9 +3,13 @@
 import csv
 from dataclasses import replace
 
+import numpy as np
 import pytest
+import torch
 
-from headland.models.train import TrainConfig, load_weights, train
+from headland.models.losses import estimation_loss
+from headland.models.network import WaypointNet
+from headland.models.train import FieldBank, TrainConfig, field_folder, load_weights, train
 
 
 def _config(tmp_path, run: str, **kw) -> TrainConfig:
@@ -32,11 +36,17 @@ def _losses(run_dir) -> dict[int, float]:
 def test_thirty_steps_on_tiny_fields_lower_the_loss(tmp_path):
     cfg = _config(tmp_path, "run", lr=1e-3)
     train(cfg)
-    losses = _losses(tmp_path / "run")
-    assert len(losses) == 30
-    first, last = [losses[s] for s in range(1, 6)], [losses[s] for s in range(26, 31)]
-    assert sum(last) / 5 < 0.5 * sum(first) / 5
-    model, info = load_weights(tmp_path / "run" / "best_stage1.pt")
+    assert len(_losses(tmp_path / "run")) == 30
+    # The same fixed batch of 64x64 crops, scored by the initial and by the trained network.
+    bank = FieldBank(field_folder(cfg, "train"))
+    x, target, _ = bank.sample(np.random.default_rng(123), 16, 64, headland_prob=1.0)
+    torch.manual_seed(cfg.seed)
+    before = WaypointNet()
+    after, info = load_weights(tmp_path / "run" / "best_stage1.pt")
+    with torch.no_grad():
+        loss_before = float(estimation_loss(before(x)[0], target))
+        loss_after = float(estimation_loss(after(x)[0], target))
+    assert loss_after < 0.7 * loss_before
     assert info["stage"] == 1 and "val_estimation_loss" in info
 
 
