@@ -91,7 +91,7 @@ def test_onnx_agrees_with_torch_and_the_check_can_fail(exported):
     reference, _ = WaypointNetOnnx.from_checkpoint(checkpoint, exp_mish=False)
     check = ParityCheck(sizes=((336, 528),), data_root=DATA, real_masks=1, synthetic_masks=1)
     report = compare(session, reference.net, check)
-    assert report.ok and report.compared == 2
+    assert report.ok and report.compared == (2 if DATA.is_dir() else 1)  # real masks need ../shared
     assert max(report.max_abs.values()) < check.atol
     with torch.no_grad():
         reference.net.estimation_head.bias[1] += 1e-2  # an x offset drifting by 0.04 px
