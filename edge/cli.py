@@ -1,7 +1,7 @@
 """The ``headland`` command: one front door for the field, the companion computer and training.
 
-Training-side commands (generate, train) import ``headland.models`` only when they run, so that a
-companion computer without torch can use every other command.
+The training side adds its own commands (generate, train) through the entry-point group
+``headland.commands``; the edge's commands run on a companion computer without torch.
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from importlib.metadata import entry_points
 from pathlib import Path
 
 EXIT_USAGE = 2
@@ -23,7 +24,7 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -33,7 +34,7 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _writable_dir(text: str) -> Path:
+def writable_dir(text: str) -> Path:
     path = Path(text)
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -42,26 +43,6 @@ def _writable_dir(text: str) -> Path:
     if not os.access(path, os.W_OK | os.X_OK):
         raise argparse.ArgumentTypeError(f"output folder {path} is not writable")
     return path
-
-
-def _cmd_generate(args) -> int:
-    from headland.models.fields import KINDS, FieldConfig
-    from headland.models.generate import generate_folder
-
-    if args.kind not in KINDS:
-        raise UsageError(f"headland generate: unknown field kind {args.kind!r} (choose {', '.join(KINDS)})")
-    cfg = FieldConfig(row_radius=tuple(args.row_radius), end_jitter=args.end_jitter)
-    out = generate_folder(args.out, args.kind, args.count, args.seed, cfg, workers=args.workers)
-    print(f"wrote {args.count} {args.kind} fields (seed {args.seed}) to {out}")
-    return 0
-
-
-def _cmd_train(args) -> int:
-    from headland.models.train import config_from_args, train
-
-    last = train(config_from_args(args))
-    print(f"checkpoint: {last}")
-    return 0
 
 
 def _cmd_plan(args) -> int:
@@ -112,7 +93,7 @@ def _add_plan(sub) -> None:
         "plan", help="plan the coverage mission of one mask (GeoTIFF, PNG + world file / sidecar)"
     )
     p.add_argument("mask", type=Path, help="the crop-row mask")
-    p.add_argument("--out", type=_writable_dir, required=True, help="output folder (replaced if it exists)")
+    p.add_argument("--out", type=writable_dir, required=True, help="output folder (replaced if it exists)")
     p.add_argument("--model", type=Path, default=None, help="ONNX waypoint model (default: the shipped one)")
     p.add_argument("--rover", type=Path, default=None, help="rover settings, TOML (default: built-in)")
     p.add_argument(
@@ -121,55 +102,8 @@ def _add_plan(sub) -> None:
         default=None,
         help="ground sampling distance, m/px, for a mask without georeference (no GNSS output)",
     )
-    p.add_argument("--threads", type=_positive_int, default=1, help="inference threads (default: 1)")
+    p.add_argument("--threads", type=positive_int, default=1, help="inference threads (default: 1)")
     p.set_defaults(run=_cmd_plan)
-
-
-def _add_generate(sub) -> None:
-    p = sub.add_parser("generate", help="write synthetic fields (PNG masks + waypoints.csv)")
-    p.add_argument("--kind", default="mixed", help="straight, curved or mixed (default: mixed)")
-    p.add_argument("--count", type=_positive_int, required=True, help="number of fields")
-    p.add_argument("--seed", type=int, default=0, help="series seed: the same seed gives the same fields")
-    p.add_argument("--out", type=_writable_dir, required=True, help="output folder")
-    p.add_argument("--workers", type=_positive_int, default=None, help="processes (default: all cores)")
-    p.add_argument(
-        "--row-radius",
-        type=float,
-        nargs=2,
-        default=(1.0, 1.7),
-        metavar=("MIN", "MAX"),
-        help="radius range of the discs that draw a row, px (default: 1 1.7)",
-    )
-    p.add_argument("--end-jitter", type=float, default=2.0, help="random shift of each row end, px")
-    p.set_defaults(run=_cmd_generate)
-
-
-def _add_train(sub) -> None:
-    p = sub.add_parser("train", help="two-stage training on synthetic fields (resumes from RUN_DIR/last.pt)")
-    for name, kind, text in [
-        ("run-dir", str, "folder for checkpoints and the log (default: runs/clusterway)"),
-        ("cache-dir", str, "folder of the cached generated fields (default: cache)"),
-        ("kind", str, "field kind of the training data (default: mixed)"),
-        ("train-count", _positive_int, "training fields (default: 3000)"),
-        ("train-seed", int, "seed of the training fields"),
-        ("val-count", _positive_int, "validation fields (default: 100)"),
-        ("val-seed", int, "seed of the validation fields"),
-        ("stage1-steps", int, "steps of stage 1, backbone + estimation head (default: 6000)"),
-        ("stage2-steps", int, "steps of stage 2, clustering head only (default: 1500)"),
-        ("batch", _positive_int, "fields per step (default: 8)"),
-        ("crop", int, "stage-1 crop, px, a multiple of 16; 0 = whole fields (default: 384)"),
-        ("lr", float, "Adam learning rate (default: 3e-4)"),
-        ("lr-schedule", str, "constant or cosine (default: constant)"),
-        ("probability-loss", str, "probability loss: squared (the paper's) or bce (default: squared)"),
-        ("val-every", _positive_int, "steps between validations (default: 250)"),
-        ("budget-min", float, "stop after this many minutes of training, resumable (default: none)"),
-        ("budget-steps", int, "stop after this many steps of this run, resumable (default: none)"),
-        ("threads", _positive_int, "torch threads (default: 2)"),
-        ("init-from", str, "a fresh run starts from these weights, e.g. an earlier best_stage2.pt"),
-        ("seed", int, "seed of the crop sampling and initialisation"),
-    ]:
-        p.add_argument(f"--{name}", dest=name.replace("-", "_"), type=kind, default=None, help=text)
-    p.set_defaults(run=_cmd_train)
 
 
 def _cmd_evaluate(args) -> int:
@@ -190,11 +124,11 @@ def _add_evaluate(sub) -> None:
     )
     p.add_argument(
         "--out",
-        type=_writable_dir,
+        type=writable_dir,
         default=None,
         help="output folder (default: eval/DATA-METHOD)",
     )
-    p.add_argument("--threads", type=_positive_int, default=1, help="onnxruntime threads (default: 1)")
+    p.add_argument("--threads", type=positive_int, default=1, help="onnxruntime threads (default: 1)")
     p.set_defaults(run=_cmd_evaluate)
 
 
@@ -228,8 +162,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="headland", description="crop-row masks to rover missions")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_plan(sub)
-    _add_generate(sub)
-    _add_train(sub)
+    # The training side (generate, train) registers its commands through the entry-point group
+    # "headland.commands": the edge never imports it, and the commands appear where it is installed.
+    for entry in sorted(entry_points(group="headland.commands"), key=lambda e: e.name):
+        entry.load()(sub)
     _add_evaluate(sub)
     _add_upload(sub)
     _add_daemon(sub)
@@ -251,4 +187,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Through the package's own module, so that commands registered from elsewhere raise the same
+    # UsageError class that main() catches (not a second copy living in __main__).
+    from headland.edge.cli import main as package_main
+
+    sys.exit(package_main())

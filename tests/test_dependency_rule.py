@@ -13,19 +13,27 @@ PROBE = r"""
 import importlib, importlib.abc, sys
 
 class NoTraining(importlib.abc.MetaPathFinder):
+    models_allowed = False
+
     def find_spec(self, name, path=None, target=None):
-        if name == "torch" or name.startswith("torch.") or name.startswith("headland.models"):
+        blocked = name == "torch" or name.startswith("torch.")
+        blocked |= name.startswith("headland.models") and not self.models_allowed
+        if blocked:
             raise ImportError(f"{name} is blocked: the companion computer has no training side")
         return None
 
-sys.meta_path.insert(0, NoTraining())
+finder = NoTraining()
+sys.meta_path.insert(0, finder)
 for name in sys.argv[1:]:
     importlib.import_module(name)
+# The installed package does hold headland.models (without torch): its commands register.
+finder.models_allowed = True
 from headland.edge.cli import build_parser
-build_parser()
+commands = build_parser()._subparsers._group_actions[0].choices
+assert {"plan", "daemon", "upload", "generate", "train"} <= set(commands), sorted(commands)
+assert "torch" not in sys.modules
 print("imported", len(sys.argv) - 1)
 """
-
 
 def _modules(package: str, folder: str) -> list[str]:
     return [f"{package}.{m.name}" for m in pkgutil.iter_modules([str(ROOT / folder)])]
