@@ -10,36 +10,23 @@ import numpy as np
 import onnx
 import pytest
 import torch
+from tiny_models import tiny_checkpoint
 
 from headland.edge.inference import FORMAT_VERSION, ModelInfo, WaypointModel
 from headland.export.onnx_export import OPSET, CheckFailed, export_onnx, main
 from headland.export.parity import ParityCheck, compare
 from headland.export.wrapper import WaypointNetOnnx
 from headland.models.network import WaypointNet
-from headland.models.train import save_weights
 
 DATA = Path(__file__).parents[2] / "shared" / "data"
 INFO = {"train_data": "no training: random weights", "generator_version": "1", "step": 0}
-
-
-def tiny_checkpoint(path: Path) -> Path:
-    """Random weights with sharpened heads: untrained nets answer every cell alike, and a check
-    that cannot tell cells apart would pass a broken export."""
-    torch.manual_seed(0)
-    net = WaypointNet()
-    with torch.no_grad():
-        net.estimation_head.weight[0] *= 300
-        net.estimation_head.bias[0] = -7.6
-        net.clustering_head[-1].weight *= 100
-    save_weights(path, net, INFO)
-    return path
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory) -> tuple[Path, Path, str]:
     """(checkpoint, model, stdout) of one run of the console script."""
     folder = tmp_path_factory.mktemp("export")
-    checkpoint = tiny_checkpoint(folder / "tiny.pt")
+    checkpoint = tiny_checkpoint(folder / "tiny.pt", INFO)
     out = folder / "models" / "tiny.onnx"
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
@@ -100,7 +87,7 @@ def test_onnx_agrees_with_torch_and_the_check_can_fail(exported):
 
 
 def test_a_failed_check_publishes_nothing(tmp_path):
-    checkpoint = tiny_checkpoint(tmp_path / "tiny.pt")
+    checkpoint = tiny_checkpoint(tmp_path / "tiny.pt", INFO)
     out = tmp_path / "tiny.onnx"
     impossible = ParityCheck(sizes=((64, 64),), data_root=None, synthetic_masks=1, atol=-1.0, rtol=0.0)
     with pytest.raises(CheckFailed, match="disagree"):
@@ -124,7 +111,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
 
 
 def test_wrapper_keeps_the_checkpoint_outputs(tmp_path):
-    checkpoint = tiny_checkpoint(tmp_path / "tiny.pt")
+    checkpoint = tiny_checkpoint(tmp_path / "tiny.pt", INFO)
     fast, _ = WaypointNetOnnx.from_checkpoint(checkpoint)
     plain, _ = WaypointNetOnnx.from_checkpoint(checkpoint, exp_mish=False)
     x = torch.from_numpy((np.random.default_rng(0).random((1, 1, 64, 96)) < 0.1).astype(np.float32))

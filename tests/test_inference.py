@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import onnx
 import pytest
-import torch
+from tiny_models import tiny_checkpoint
 
 from headland.edge import baselines
 from headland.edge.evaluate import AP_MIN_CONFIDENCE, run_evaluate, score_mask
@@ -22,28 +22,17 @@ from headland.export.onnx_export import export_onnx
 from headland.export.parity import ParityCheck
 from headland.models.evaluate import predict
 from headland.models.fields import generate_field
-from headland.models.network import WaypointNet
-from headland.models.train import load_weights, save_weights
+from headland.models.train import load_weights
 
 DATA = Path(__file__).parents[2] / "shared" / "data"
 
-
-def tiny_checkpoint(path: Path) -> Path:
-    """Random weights with sharpened heads, so that confidences straddle t_p (see test_export)."""
-    torch.manual_seed(0)
-    net = WaypointNet()
-    with torch.no_grad():
-        net.estimation_head.weight[0] *= 300
-        net.estimation_head.bias[0] = -7.6
-        net.clustering_head[-1].weight *= 100
-    save_weights(path, net, {"train_data": "no training: random weights"})
-    return path
+RANDOM_INFO = {"train_data": "no training: random weights"}
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory) -> tuple[Path, Path]:
     folder = tmp_path_factory.mktemp("edge")
-    checkpoint = tiny_checkpoint(folder / "tiny.pt")
+    checkpoint = tiny_checkpoint(folder / "tiny.pt", RANDOM_INFO)
     quick = ParityCheck(sizes=((160, 160),), data_root=None, synthetic_masks=1)
     return checkpoint, export_onnx(checkpoint, folder / "tiny.onnx", check=quick).path
 
