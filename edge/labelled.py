@@ -69,7 +69,9 @@ def iter_folder(folder: Path, names: list[str] | None = None) -> Iterator[Labell
 
 
 def write_mask_png(path: Path, mask: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), np.where(mask, 0, 255).astype(np.uint8)):
+    """A 1-bit greyscale PNG: every PNG reader opens it as 0 / 255, at a sixth of the 8-bit file size."""
+    image = np.where(mask, 0, 255).astype(np.uint8)
+    if not cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_COMPRESSION, 1]):
         raise OSError(f"{path}: could not write the mask")
 
 

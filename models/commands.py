@@ -78,4 +78,7 @@ def add_train(sub) -> None:
         ("seed", int, "seed of the crop sampling and initialisation"),
     ]:
         p.add_argument(f"--{name}", dest=name.replace("-", "_"), type=kind, default=None, help=text)
+    p.add_argument(
+        "--compile", action="store_true", default=None, help="torch.compile the stage-1 step (faster)"
+    )
     p.set_defaults(run=_cmd_train)

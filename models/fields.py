@@ -88,7 +88,8 @@ def _draw(rng: np.random.Generator, curved: bool, cfg: FieldConfig) -> Field:
     across = np.array([-along[1], along[0]])
 
     n = int(rng.integers(cfg.rows[0], cfg.rows[1] + 1))
-    half_width = min(_ray_to_polygon(centre, across, polygon), _ray_to_polygon(centre, -across, polygon))
+    entry, exit_ = _line_spans(centre[None], across, polygon)[0]
+    half_width = min(exit_, -entry)  # from the centre to the nearer border, across the rows
     q_max = 2 * (half_width - 5) / (n - 0.3)
     if q_max <= cfg.min_spacing:
         spacing = cfg.min_spacing
@@ -100,7 +101,7 @@ def _draw(rng: np.random.Generator, curved: bool, cfg: FieldConfig) -> Field:
     offsets = (np.arange(n) - (n - 1) / 2) * spacing + rng.uniform(-spacing / 5, spacing / 5, n)
 
     # Where each row's line enters and leaves the field, in distance along the heading.
-    spans = np.array([_line_span(centre + t * across, along, polygon) for t in offsets])
+    spans = _line_spans(centre + offsets[:, None] * across, along, polygon)
     mode = rng.choice(3, p=[0.3, 0.3, 0.4])
     factor = rng.uniform(0.25, 1.0)
     if mode == 1:  # shortened about their own middle: the headland follows a shrunken border
@@ -173,26 +174,19 @@ def _field_border(rng: np.random.Generator, cfg: FieldConfig) -> np.ndarray:
             return quad
 
 
-def _line_span(origin: np.ndarray, direction: np.ndarray, polygon: np.ndarray) -> tuple[float, float]:
-    """Entry and exit distances of the line origin + s*direction through a convex polygon."""
-    hits = []
-    for p, q in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
-        edge = q - p
-        denom = direction[0] * edge[1] - direction[1] * edge[0]
-        if abs(denom) < 1e-12:
-            continue
-        rel = p - origin
-        s = (rel[0] * edge[1] - rel[1] * edge[0]) / denom
-        u = (rel[0] * direction[1] - rel[1] * direction[0]) / denom
-        if -1e-9 <= u <= 1 + 1e-9:
-            hits.append(s)
-    if len(hits) < 2:
+def _line_spans(origins: np.ndarray, direction: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """(entry, exit) distances of each line origins[i] + s*direction through a convex polygon."""
+    edge = np.roll(polygon, -1, axis=0) - polygon
+    rel = polygon[None] - origins[:, None]  # (lines, edges, 2)
+    denom = direction[0] * edge[:, 1] - direction[1] * edge[:, 0]
+    crossing = np.abs(denom) >= 1e-12  # edges parallel to the lines never cross them
+    denom = np.where(crossing, denom, 1.0)
+    s = (rel[..., 0] * edge[:, 1] - rel[..., 1] * edge[:, 0]) / denom
+    u = (rel[..., 0] * direction[1] - rel[..., 1] * direction[0]) / denom
+    hit = crossing & (u >= -1e-9) & (u <= 1 + 1e-9)
+    if np.any(hit.sum(axis=1) < 2):
         raise _Rejected
-    return min(hits), max(hits)
-
-
-def _ray_to_polygon(origin: np.ndarray, direction: np.ndarray, polygon: np.ndarray) -> float:
-    return _line_span(origin, direction, polygon)[1]
+    return np.stack([np.where(hit, s, np.inf).min(axis=1), np.where(hit, s, -np.inf).max(axis=1)], axis=1)
 
 
 def _bent_rows(rng, starts, ends, polygon, cfg: FieldConfig) -> list[np.ndarray] | None:

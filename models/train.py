@@ -58,6 +58,7 @@ class TrainConfig:
     budget_steps: int = 0  # stop (resumably) after this many steps of this invocation; 0 = none
     init_from: str = ""  # a fresh run starts from these weights (e.g. an earlier best_stage2.pt)
     threads: int = 2
+    compile: bool = False  # torch.compile the stage-1 step: about 1.7x faster on 2 CPU cores
     seed: int = 0
 
     @property
@@ -266,6 +267,9 @@ def train(cfg: TrainConfig) -> Path:
     if new_log:
         log.writeheader()
 
+    # The compiled module shares its parameters with ``model``; it sees one fixed crop shape, so
+    # it compiles once (a minute or two) and is used for the stage-1 forward pass only.
+    forward = torch.compile(model) if cfg.compile and cfg.crop else model
     stop = _StopRequest()
     started, first_step = time.monotonic() - wall, step
     bar = tqdm(total=cfg.total_steps, initial=step, desc="training", unit="step")
@@ -285,7 +289,7 @@ def train(cfg: TrainConfig) -> Path:
         crop = cfg.crop if stage == 1 else 0
         x, est_target, cluster_target = train_bank.sample(rng, cfg.batch, crop, cfg.headland_crop_prob)
         if stage == 1:
-            estimation, _ = model(x)
+            estimation, _ = forward(x)
             loss = estimation_loss(estimation, est_target, probability=cfg.probability_loss)
         else:
             with torch.no_grad():
