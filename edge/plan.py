@@ -22,7 +22,7 @@ from headland.edge.inference import WaypointModel
 from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_mask
 from headland.edge.scale import prepare
 from headland.mission import files
-from headland.mission.lanes import lanes_between_rows, pair_lanes
+from headland.mission.lanes import complete_lanes, lanes_between_rows, pair_lanes
 from headland.mission.mission_items import fence_items, mission_items
 from headland.mission.preview import render_preview, write_preview
 from headland.mission.route import Route, plan_route
@@ -106,7 +106,7 @@ def plan_mask(
             "this does not look like a crop-row mask at the trained scale"
         )
     with _stage(timings, "lanes"):
-        pairing = lanes_between_rows(pair_lanes(xy, labels), mask.rows)
+        pairing = complete_lanes(lanes_between_rows(pair_lanes(xy, labels), mask.rows), mask.rows)
     if len(pairing.lanes) < 2:
         raise PlanError(
             f"{mask_path}: {len(pairing.lanes)} lane(s) found ({len(xy)} waypoints): "
@@ -136,6 +136,7 @@ def plan_mask(
             "waypoints": len(xy),
             "lanes": len(pairing.lanes),
             "unpaired_waypoints": len(pairing.unpaired_px),
+            "completed_lanes": pairing.completed,
             "turns": sum(leg.kind == "turn" for leg in route.legs),
             "mission_items": len(mission),
             "fence_vertices": len(fence),
@@ -151,13 +152,26 @@ def plan_mask(
         "source": source or {},
         "timings_s": timings,
     }
-    _write_outputs(out_dir, mask, xy, labels, route, mission, fence, to_lonlat, georef, report, rover)
+    _write_outputs(
+        out_dir,
+        mask,
+        xy,
+        labels,
+        pairing.inferred_px,
+        route,
+        mission,
+        fence,
+        to_lonlat,
+        georef,
+        report,
+        rover,
+    )
     timings["write"] = report["timings_s"]["write"]
     return PlanResult(out_dir, route, report, timings)
 
 
 def _write_outputs(
-    out_dir, mask, xy, labels, route, mission, fence, to_lonlat, georef, report, rover
+    out_dir, mask, xy, labels, inferred_px, route, mission, fence, to_lonlat, georef, report, rover
 ) -> None:
     """Everything into a temporary sibling folder, then one rename: readers never see half a plan."""
     start = time.perf_counter()
@@ -165,7 +179,7 @@ def _write_outputs(
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     stem = Path(report["input"]).stem
-    write_preview(tmp / "preview.png", render_preview(mask.rows, xy, labels, route))
+    write_preview(tmp / "preview.png", render_preview(mask.rows, xy, labels, route, inferred_px))
     legs = [(leg.kind, leg.lane, leg.points_px) for leg in route.legs]
     if to_lonlat is not None:
         (tmp / f"{stem}.plan").write_text(files.dumps(files.plan_json(mission, fence, rover.lane_speed_m_s)))

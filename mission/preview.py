@@ -15,13 +15,22 @@ HEADLAND = ((40, 40, 220), (220, 120, 30))  # cluster 0 red, cluster 1 blue
 LEG = {"lane": (60, 170, 40), "turn": (0, 140, 255), "entry": (150, 150, 150), "exit": (150, 150, 150)}
 FENCE = (200, 60, 200)
 START = (0, 200, 255)
+INFERRED = (40, 40, 40)
 FAILED = (0, 0, 230)
 
 
 def render_preview(
-    rows: np.ndarray, waypoints_px: np.ndarray, labels: np.ndarray, route: Route | None, max_side: int = 1600
+    rows: np.ndarray,
+    waypoints_px: np.ndarray,
+    labels: np.ndarray,
+    route: Route | None,
+    inferred_px: np.ndarray | None = None,
+    max_side: int = 1600,
 ) -> np.ndarray:
-    """A BGR image of the plan; the canvas grows to hold turns and fence beyond the mask."""
+    """A BGR image of the plan; the canvas grows to hold turns and fence beyond the mask.
+
+    Detected waypoints are filled dots; lane ends the planner inferred (lanes the detector missed,
+    completed from their neighbours) are rings, so a person sees which lanes to double-check."""
     h, w = rows.shape
     extent = [np.array([[0, 0], [w, h]], float), np.asarray(waypoints_px, float).reshape(-1, 2)]
     if route is not None:
@@ -58,6 +67,8 @@ def render_preview(
         )
     for p, label in zip(np.asarray(waypoints_px).reshape(-1, 2), labels, strict=True):
         cv2.circle(image, tuple(to_canvas(p)), 3 * thick, HEADLAND[int(label) % 2], -1, cv2.LINE_AA)
+    for p in np.zeros((0, 2)) if inferred_px is None else np.asarray(inferred_px).reshape(-1, 2):
+        cv2.circle(image, tuple(to_canvas(p)), 4 * thick, INFERRED, thick, cv2.LINE_AA)
     if route is not None and not route.passed:
         failed = ", ".join(k for k, c in route.checks.items() if not c.passed)
         cv2.putText(image, f"CHECKS FAILED: {failed}", (10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.6, FAILED, 2)

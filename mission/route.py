@@ -231,9 +231,11 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
     covered = sorted(driven) == list(range(n))
     checks = {
         "lanes_covered_once": Check(covered, f"{len(set(driven))} of {n} lanes driven, {len(driven)} passes"),
-        "waypoints_paired": Check(
-            len(pairing.unpaired_px) == 0,
-            f"{len(pairing.unpaired_px)} waypoint(s) without a partner lane end",
+        "no_lane_missed": Check(
+            pairing.gaps_left == 0,
+            f"{pairing.gaps_left} gap(s) of two spacings or more between lanes left without a lane; "
+            f"{pairing.completed} lane(s) completed from their neighbours; "
+            f"{len(pairing.unpaired_px)} detection(s) fit no lane",
         ),
     }
     crossing = [(i, leg.kind, grid.crossings(leg.points_px)) for i, leg in enumerate(route.legs)]

@@ -35,6 +35,7 @@ assert "torch" not in sys.modules
 print("imported", len(sys.argv) - 1)
 """
 
+
 def _modules(package: str, folder: str) -> list[str]:
     return [f"{package}.{m.name}" for m in pkgutil.iter_modules([str(ROOT / folder)])]
 

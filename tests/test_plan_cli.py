@@ -29,13 +29,13 @@ def _plan(*args, cwd=None):
 
 def test_the_bundled_example_plans_end_to_end_with_the_shipped_model(tmp_path):
     run = _plan(EXAMPLE, "--out", tmp_path / "vineyard")
-    assert run.returncode in (0, 1), run.stderr  # 1: written, but a check failed (the report says which)
     out = tmp_path / "vineyard"
     for name in ("vineyard.plan", "vineyard.waypoints", "vineyard.geojson", "preview.png", "report.json"):
         assert (out / name).is_file(), name
     report = json.loads((out / "report.json").read_text())
-    assert report["counts"]["lanes"] >= 12  # the field has 17 lanes
-    assert (run.returncode == 0) == report["passed"]
+    failed = {name: c["detail"] for name, c in report["checks"].items() if not c["passed"]}
+    assert run.returncode == 0 and report["passed"], failed
+    assert report["counts"]["lanes"] == 17  # 18 rows (examples/make_field.py)
 
 
 def _png_bomb(path: Path, width: int, height: int) -> None:

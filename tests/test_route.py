@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from headland.edge.spacing import row_width_px
 from headland.mission.dubins import dubins_paths
-from headland.mission.lanes import lane_order, lanes_to_skip, pair_lanes
+from headland.mission.lanes import complete_lanes, lane_order, lanes_between_rows, lanes_to_skip, pair_lanes
 from headland.mission.route import _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
 from headland.models.fields import generate_field
@@ -116,8 +116,6 @@ def test_dubins_paths_end_at_the_goal_pose():
 
 
 def test_only_lanes_with_rows_on_both_sides_are_kept():
-    from headland.mission.lanes import lanes_between_rows
-
     for kind in ("straight", "curved"):
         field = generate_field(77, 1, kind)
         pairing = pair_lanes(field.waypoints, field.labels)
@@ -130,3 +128,50 @@ def test_only_lanes_with_rows_on_both_sides_are_kept():
     assert len(pairing.lanes) == 2
     kept = lanes_between_rows(pairing, rows)
     assert kept.lanes == [] and len(kept.unpaired_px) == 4
+
+
+@pytest.mark.parametrize("kind, index", [("straight", 0), ("straight", 1), ("curved", 0), ("curved", 1)])
+def test_lanes_the_detector_missed_are_completed_from_their_neighbours(kind, index):
+    field = generate_field(77, index, kind)
+    n = len(field.rows) - 1
+    missed = {0, n // 2, n // 2 + 1}  # the outermost lane, and two side by side inside the field
+    kept = np.ones(len(field.waypoints), bool)
+    for lane in missed:
+        kept[[2 * lane, 2 * lane + 1]] = False
+    pairing = lanes_between_rows(pair_lanes(field.waypoints[kept], field.labels[kept]), field.mask)
+    assert len(pairing.lanes) == n - len(missed)
+
+    completed = complete_lanes(pairing, field.mask)
+    assert len(completed.lanes) == n and completed.completed == len(missed) and completed.gaps_left == 0
+    starts, ends = field.waypoints[0::2], field.waypoints[1::2]
+    matched = []
+    for lane in completed.lanes:  # each lane's ends near those of one ground-truth lane
+        distance = np.maximum(
+            np.linalg.norm(starts - lane.start_px, axis=1), np.linalg.norm(ends - lane.end_px, axis=1)
+        )
+        matched.append(int(np.argmin(distance)))
+        assert distance.min() < 0.5 * pairing.spacing_px
+    assert sorted(matched) == list(range(n))
+    assert np.all(np.abs(np.diff(matched)) == 1)  # still in order across the field
+
+
+def test_a_wide_strip_where_a_row_is_missing_gets_no_invented_lane():
+    rows = np.zeros((300, 240), bool)
+    centres = [20, 40, 60, 80, 100, 140, 160, 180, 200]  # no row at 120: one lane 40 px wide
+    for x in centres:
+        rows[30:270, x - 1 : x + 2] = True
+    middles = [(a + b) / 2 for a, b in zip(centres[:-1], centres[1:], strict=True)]
+    xy = np.array([(x, y) for x in middles for y in (30.0, 269.0)])
+    labels = np.tile([0, 1], len(middles))
+    completed = complete_lanes(lanes_between_rows(pair_lanes(xy, labels), rows), rows)
+    assert len(completed.lanes) == len(middles) and completed.completed == 0 and completed.gaps_left == 0
+
+
+@pytest.mark.parametrize("kind", ["straight", "curved"])
+def test_complete_ground_truth_gets_no_invented_lane(kind):
+    for index in range(8):
+        field = generate_field(300, index, kind)
+        pairing = lanes_between_rows(pair_lanes(field.waypoints, field.labels), field.mask)
+        completed = complete_lanes(pairing, field.mask)
+        assert len(completed.lanes) == len(field.rows) - 1, (kind, index)
+        assert completed.gaps_left == 0
