@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 BAND_SPACINGS = 1.5  # the skeleton is taken over free ground within this many spacings of a row
 CENTRED = 0.6  # skeleton pixels further than this many spacings from a row are not lane middles
@@ -56,7 +57,9 @@ class LaneMiddles:
     """The skeleton of the free ground between rows, as a weighted graph for lane paths."""
 
     def __init__(self, rows: np.ndarray, spacing_px: float):
-        free = (~np.asarray(rows, bool)).astype(np.uint8)
+        self.rows = np.asarray(rows, bool)
+        self.spacing_px = spacing_px
+        free = (~self.rows).astype(np.uint8)
         distance = cv2.distanceTransform(free, cv2.DIST_L2, 5)
         skeleton = thin((free > 0) & (distance <= BAND_SPACINGS * spacing_px))
         ys, xs = np.nonzero(skeleton)
@@ -78,29 +81,64 @@ class LaneMiddles:
             weight.append(np.hypot(dx, dy) * (penalty[i] + penalty[j[ok]]) / 2)
         n = len(xs)
         src, dst, weight = np.concatenate(src), np.concatenate(dst), np.concatenate(weight)
-        self.graph = coo_matrix((weight, (src, dst)), shape=(n, n)).tocsr()
+        # Both directions stored once: an undirected search would convert the graph on every call.
+        self.graph = coo_matrix(
+            (np.concatenate([weight, weight]), (np.concatenate([src, dst]), np.concatenate([dst, src]))),
+            shape=(n, n),
+        ).tocsr()
+        self.tree = cKDTree(self.xy)
 
-    def nearest(self, point: np.ndarray) -> int:
-        return int(np.argmin(np.sum((self.xy - point) ** 2, axis=1)))
+    def nearest(self, point: np.ndarray, candidates: int = 50) -> int:
+        """The skeleton pixel nearest ``point`` that it sees without a row between them.
+
+        Beyond a row end the skeleton of the next lane can be nearer than this lane's own; a lane
+        path that joined it would cut across the row."""
+        distance, near = self.tree.query(point, k=min(candidates, len(self.xy)))
+        for d, i in zip(np.atleast_1d(distance), np.atleast_1d(near), strict=True):
+            steps = int(np.ceil(d / 0.5)) + 1
+            xy = np.rint(np.linspace(point, self.xy[i], steps)).astype(int)
+            inside = (
+                (xy[:, 0] >= 0)
+                & (xy[:, 0] < self.rows.shape[1])
+                & (xy[:, 1] >= 0)
+                & (xy[:, 1] < self.rows.shape[0])
+            )
+            if not self.rows[xy[inside, 1], xy[inside, 0]].any():
+                return int(i)
+        return int(np.atleast_1d(near)[0])
 
     def paths(self, ends: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
-        """Skeleton paths (N, 2) px for each (start, end) pair, lane ends included."""
+        """Skeleton paths (N, 2) px for each (start, end) pair, lane ends included.
+
+        One search per lane, cut off at a cost a lane path hardly ever needs (1.25 times the distance
+        between its ends plus four spacings): a search from every lane at once over the whole field
+        holds a row of the size of the skeleton per lane, gigabytes on a 200-row field."""
         if len(self.xy) == 0:
             return [np.stack([a, b]) for a, b in ends]
-        sources = [self.nearest(a) for a, _ in ends]
-        _, predecessors = dijkstra(self.graph, directed=False, indices=sources, return_predecessors=True)
         out = []
-        for k, (a, b) in enumerate(ends):
-            node, chain = self.nearest(b), []
-            while node >= 0 and node != sources[k]:
-                chain.append(node)
-                node = predecessors[k, node]
-            if node < 0:  # no skeleton path joins the two ends: fall back to the straight line
+        for a, b in ends:
+            source, target = self.nearest(a), self.nearest(b)
+            chain = None
+            for limit in (1.25 * float(np.linalg.norm(b - a)) + 4 * self.spacing_px, np.inf):
+                _, predecessors = dijkstra(
+                    self.graph, directed=True, indices=source, return_predecessors=True, limit=limit
+                )
+                chain = self._chain(predecessors, source, target)
+                if chain is not None:
+                    break
+            if chain is None:  # no skeleton path joins the two ends: fall back to the straight line
                 out.append(np.stack([a, b]))
-                continue
-            chain.append(sources[k])
-            out.append(np.concatenate([[a], self.xy[chain[::-1]], [b]]))
+            else:
+                out.append(np.concatenate([[a], self.xy[chain], [b]]))
         return out
+
+    @staticmethod
+    def _chain(predecessors: np.ndarray, source: int, target: int) -> list[int] | None:
+        node, chain = target, []
+        while node >= 0 and node != source:
+            chain.append(node)
+            node = predecessors[node]
+        return None if node < 0 else [source, *chain[::-1]]
 
 
 def smooth(points: np.ndarray, window_px: float) -> np.ndarray:

@@ -112,16 +112,19 @@ def lanes_between_rows(pairing: LanePairing, rows: np.ndarray) -> LanePairing:
 
 
 def _has_rows_both_sides(rows: np.ndarray, start: np.ndarray, end: np.ndarray, spacing_px: float) -> bool:
-    """Rows within 1.5 spacings on both sides, in two of three looks across the lane: a spacing
-    inside each end, where both rows still run and even a bent lane keeps close to the line
-    between its ends, and at the middle of that line (a gap in one row spoils one look only)."""
+    """Rows within 1.5 spacings on both sides, in two of three looks across the rows: a spacing
+    inside each end, where both rows still run, and at the middle of the line between the ends
+    (a gap in one row spoils one look only). Each look goes square to the rows there, which a
+    bent lane's ends are not to the line between them."""
     length = float(np.linalg.norm(end - start))
     along = (end - start) / max(length, 1e-9)
-    normal = np.array([-along[1], along[0]])
     inset = min(spacing_px, length / 2)
     reach = 1.5 * spacing_px
-    looks = (start + inset * along, (start + end) / 2, end - inset * along)
-    both = sum(row_beside(rows, p, normal, reach) and row_beside(rows, p, -normal, reach) for p in looks)
+    both = 0
+    for p in (start + inset * along, (start + end) / 2, end - inset * along):
+        heading = _row_heading(rows, p, 2 * spacing_px, along)
+        normal = np.array([-heading[1], heading[0]])
+        both += row_beside(rows, p, normal, reach) and row_beside(rows, p, -normal, reach)
     return both >= 2
 
 
