@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from headland.edge.grid import cell_of
 
-GENERATOR_VERSION = "2"
+GENERATOR_VERSION = "3"  # 3: lane ends where a row's last step is tiny (v2 took the longer row)
 KINDS = ("straight", "curved", "mixed")
 
 
@@ -150,7 +150,12 @@ def lane_ends(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         for label, end in ((0, 0), (1, -1)):
             inner, other = a, b
             nearest = _nearest_index(other, inner[end])
-            if nearest in (0, len(other) - 1):  # the neighbour stops first: its end is the lane's
+            # The neighbour stops first when its nearest point is its end; within 2 px, because the
+            # last resampled step can be a fraction of a pixel and the point jitter reorders it.
+            if (
+                min(np.linalg.norm(other[nearest] - other[0]), np.linalg.norm(other[nearest] - other[-1]))
+                <= 2
+            ):
                 inner, other = b, a
                 nearest = _nearest_index(other, inner[end])
             points.append((inner[end] + other[nearest]) / 2)

@@ -14,9 +14,6 @@ from headland.mission.rover import RoverConfig
 from headland.models.fields import generate_field
 
 ROW_SPACING_M = 3.0
-# Known defect, kept visible: in curved field 3 the outermost lane runs beside a shorter row with a
-# gap near its end; its path slips round that row end and the entry leg grazes it.
-GRAZES_A_ROW_END = pytest.mark.xfail(strict=True, reason="outermost lane beside a short, broken row")
 
 
 def _narrowest_gap_px(rows):
@@ -36,8 +33,7 @@ def _field_and_route(kind, index, **rover):
 
 @pytest.mark.parametrize(
     "kind, index",
-    [(k, i) for k in ("straight", "curved") for i in range(4) if (k, i) != ("curved", 3)]
-    + [pytest.param("curved", 3, marks=GRAZES_A_ROW_END)],
+    [(k, i) for k in ("straight", "curved") for i in range(4)],
 )
 def test_every_lane_once_no_row_crossed_turns_within_radius(kind, index):
     field, route, m_per_px, _ = _field_and_route(kind, index)
@@ -53,7 +49,7 @@ def test_every_lane_once_no_row_crossed_turns_within_radius(kind, index):
             assert _tightest_radius(leg.points_px) >= 0.98 * radius_px
 
 
-@pytest.mark.parametrize("index", [0, 1, 2, pytest.param(3, marks=GRAZES_A_ROW_END)])
+@pytest.mark.parametrize("index", [0, 1, 2, 3])
 def test_curved_lane_path_keeps_to_the_middle(index):
     field, route, m_per_px, row_px = _field_and_route("curved", index)
     trees = [cKDTree(r) for r in field.rows]
