@@ -75,11 +75,27 @@ class _Field:
         free[pad_px : pad_px + h, pad_px : pad_px + w] = ~np.asarray(rows, bool)
         self.row_distance = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
-    def crossings(self, points_px: np.ndarray) -> int:
-        """Samples of the polyline, every half pixel, closer to a row than half the rover width."""
+    def _too_close(self, points_px: np.ndarray) -> np.ndarray:
+        """Canvas (x, y) of the samples, every half pixel, closer to a row than half the rover width."""
         samples = _densify(np.asarray(points_px, float), 0.5) + self.pad
         xy = np.clip(np.rint(samples).astype(int), 0, np.array(self.row_distance.shape[::-1]) - 1)
-        return int(np.count_nonzero(self.row_distance[xy[:, 1], xy[:, 0]] < self.half_width_px))
+        return xy[self.row_distance[xy[:, 1], xy[:, 0]] < self.half_width_px]
+
+    def crossings(self, points_px: np.ndarray) -> int:
+        """Samples of the polyline, every half pixel, closer to a row than half the rover width."""
+        return len(self._too_close(points_px))
+
+    def too_narrow(self, points_px: np.ndarray, radius_px: float) -> bool:
+        """Whether, where the polyline comes too close to a row, no point within ``radius_px`` is
+        far enough from every row either: the strip is narrower than the rover, not the path off."""
+        r = max(int(np.ceil(radius_px)), 1)
+        for x, y in self._too_close(points_px):
+            if (
+                self.row_distance[max(y - r, 0) : y + r + 1, max(x - r, 0) : x + r + 1].max()
+                < self.half_width_px
+            ):
+                return True
+        return False
 
 
 def _densify(points: np.ndarray, step: float) -> np.ndarray:
@@ -240,12 +256,20 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
     }
     crossing = [(i, leg.kind, grid.crossings(leg.points_px)) for i, leg in enumerate(route.legs)]
     bad = [(i, kind, c) for i, kind, c in crossing if c]
-    checks["no_row_crossing"] = Check(
-        not bad,
-        "no leg over a row"
-        if not bad
-        else f"{len(bad)} leg(s) over a row, first: leg {bad[0][0]} ({bad[0][1]})",
-    )
+    detail = "no leg over a row"
+    if bad:
+        detail = f"{len(bad)} leg(s) over a row, first: leg {bad[0][0]} ({bad[0][1]})"
+        narrow = sorted(
+            {
+                route.legs[i].lane
+                for i, kind, _ in bad
+                if kind == "lane" and grid.too_narrow(route.legs[i].points_px, pairing.spacing_px / 2)
+            }
+        )
+        if narrow:
+            rover_m = 2 * grid.half_width_px * route.m_per_px
+            detail += f"; the free strip is narrower than the rover ({rover_m:.2f} m) in lane(s) {narrow}"
+    checks["no_row_crossing"] = Check(not bad, detail)
     tightest = min(
         (_tightest_radius(leg.points_px) for leg in route.legs if leg.kind == "turn"), default=math.inf
     )

@@ -171,3 +171,16 @@ def test_complete_ground_truth_gets_no_invented_lane(kind):
         completed = complete_lanes(pairing, field.mask)
         assert len(completed.lanes) == len(field.rows) - 1, (kind, index)
         assert completed.gaps_left == 0
+
+
+def test_a_strip_narrower_than_the_rover_is_named_in_the_crossing_check():
+    field = generate_field(77, 0, "straight")
+    m_per_px = ROW_SPACING_M / field.spacing
+    free_m = (field.spacing - row_width_px(field.mask)) * m_per_px
+    route = plan_route(
+        field.mask, pair_lanes(field.waypoints, field.labels), m_per_px, RoverConfig(width_m=1.2 * free_m)
+    )
+    check = route.checks["no_row_crossing"]
+    assert not check.passed and "narrower than the rover" in check.detail
+    _, fits, _, _ = _field_and_route("straight", 0)
+    assert "narrower" not in fits.checks["no_row_crossing"].detail
