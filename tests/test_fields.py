@@ -8,7 +8,7 @@ import pytest
 
 from headland.edge.grid import cell_of
 from headland.edge.labelled import iter_folder
-from headland.models.fields import generate_field
+from headland.models.fields import generate_field, lane_ends
 from headland.models.generate import generate_folder
 
 
@@ -105,3 +105,14 @@ def test_cli_unwritable_out_dir(tmp_path):
     assert run.returncode == 2
     assert "cannot create output folder" in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1
+
+
+def test_the_shorter_row_ends_the_lane_even_when_its_last_step_is_tiny():
+    # Row b stops 50 px before row a; its last resampled step is 0.1 px and jitter swapped the two
+    # points, so its nearest point to a's end is the last but one. The lane still ends at b's end.
+    a = np.stack([np.arange(0.0, 201.0), np.zeros(201)], 1)
+    b = np.stack([np.arange(0.0, 151.0), np.full(151, 20.0)], 1)
+    b = np.concatenate([b, [[150.1, 20.0]]])[[*range(150), 151, 150]]
+    waypoints, labels = lane_ends([a, b])
+    assert list(labels) == [0, 1]
+    assert np.allclose(waypoints[1], [150.0, 10.0], atol=0.2)  # midway from b's end to row a
