@@ -186,7 +186,12 @@ def _write_outputs(
         (tmp / f"{stem}.waypoints").write_text(files.waypoints_text(mission))
         lonlat_legs = [(k, lane, to_lonlat(p)) for k, lane, p in legs]
         collection = files.geojson(
-            lonlat_legs, to_lonlat(xy), labels, to_lonlat(route.fence_px), to_lonlat(route.start_px[None])[0]
+            lonlat_legs,
+            to_lonlat(xy),
+            labels,
+            to_lonlat(route.fence_px),
+            to_lonlat(route.start_px[None])[0],
+            to_lonlat(inferred_px) if len(inferred_px) else None,
         )
         (tmp / f"{stem}.geojson").write_text(files.dumps(collection))
     else:  # metres in the mask's own frame: x east, y north from the upper-left corner

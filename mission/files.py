@@ -83,8 +83,10 @@ def geojson(
     labels: np.ndarray,
     fence_lonlat: np.ndarray,
     start_lonlat: np.ndarray,
+    inferred_lonlat: np.ndarray | None = None,
 ) -> dict:
-    """RFC 7946 FeatureCollection, WGS84 [lon, lat]: route, lanes, turns, waypoints, fence, start."""
+    """RFC 7946 FeatureCollection, WGS84 [lon, lat]: route, lanes, turns, waypoints, fence, start,
+    and the lane ends the planner inferred where the network missed a lane."""
     features = []
     whole = np.concatenate([pts for _, _, pts in route_legs])
     features.append(
@@ -108,6 +110,14 @@ def geojson(
             {
                 "type": "Feature",
                 "properties": {"kind": "waypoint", "headland": int(c)},
+                "geometry": {"type": "Point", "coordinates": _line(p[None])[0]},
+            }
+        )
+    for p in np.zeros((0, 2)) if inferred_lonlat is None else inferred_lonlat:
+        features.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "inferred_lane_end"},
                 "geometry": {"type": "Point", "coordinates": _line(p[None])[0]},
             }
         )

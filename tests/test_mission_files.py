@@ -139,3 +139,17 @@ def test_a_mask_without_georeference_plans_in_metres_only(tmp_path):
     assert not list(result.out_dir.glob("*.plan"))
     assert result.report["georeference"]["gnss_output"] is False
     assert math.isclose(result.report["row_spacing"]["m"], 2.8, rel_tol=0.05)
+
+
+def test_a_lane_the_detector_missed_is_planned_and_marked_inferred(tmp_path):
+    field = generate_field(2026, 10, "curved")
+    kept = np.ones(len(field.waypoints), bool)
+    kept[[16, 17]] = False  # both ends of lane 8 of 17
+    detect = lambda rows: (field.waypoints[kept], field.labels[kept])  # noqa: E731
+    result = plan_mask(EXAMPLE, tmp_path / "vineyard", detect)
+    report = json.loads((result.out_dir / "report.json").read_text())
+    assert report["passed"], {k: c["detail"] for k, c in report["checks"].items() if not c["passed"]}
+    assert report["counts"]["lanes"] == len(field.rows) - 1 and report["counts"]["completed_lanes"] == 1
+    collection = json.loads((result.out_dir / "vineyard.geojson").read_text())
+    kinds = [f["properties"]["kind"] for f in collection["features"]]
+    assert kinds.count("inferred_lane_end") == 2 and kinds.count("waypoint") == len(field.waypoints) - 2
