@@ -22,7 +22,8 @@ from headland.edge.inference import WaypointModel
 from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_mask
 from headland.edge.scale import prepare
 from headland.mission import files
-from headland.mission.lanes import complete_lanes, lanes_between_rows, pair_lanes
+from headland.mission.lane_completion import complete_lanes
+from headland.mission.lanes import lanes_between_rows, pair_lanes
 from headland.mission.mission_items import fence_items, mission_items
 from headland.mission.preview import render_preview, write_preview
 from headland.mission.route import Route, plan_route

@@ -201,3 +201,32 @@ def headland_point(
         if not row_beside(rows, p, normal, spacing_px) and not row_beside(rows, p, -normal, spacing_px):
             return lane_end + min(t + extra_px, max_px) * outward
     return lane_end + max_px * outward
+
+
+def row_heading(rows: np.ndarray, point: np.ndarray, radius: float, rough: np.ndarray) -> np.ndarray:
+    """The direction of the rows around ``point`` (the sign of ``rough``), from the structure
+    tensor of the mask: row edges turn their gradients across the rows. ``rough`` where the window
+    holds no rows or the rows' direction is far from it. A bent lane leaves the line between its
+    ends; its rows do not."""
+    r = int(np.ceil(radius))
+    x, y = np.rint(point).astype(int)
+    window = rows[max(y - r, 0) : y + r + 1, max(x - r, 0) : x + r + 1].astype(np.float32)
+    if window.size == 0 or not window.any():
+        return rough
+    gx, gy = cv2.Sobel(window, cv2.CV_32F, 1, 0), cv2.Sobel(window, cv2.CV_32F, 0, 1)
+    tensor = np.array([[np.sum(gx * gx), np.sum(gx * gy)], [np.sum(gx * gy), np.sum(gy * gy)]], float)
+    across = np.linalg.eigh(tensor)[1][:, 1]  # the strongest gradient direction
+    along = np.array([-across[1], across[0]])
+    if abs(along @ rough) < 0.85:  # over 30 degrees off the lane's own line: a row end, not rows
+        return rough
+    return along if along @ rough >= 0 else -along
+
+
+def row_distance(rows: np.ndarray, origin: np.ndarray, direction: np.ndarray, reach: float) -> float | None:
+    """Distance to the first row pixel along ``direction``, None beyond ``reach``."""
+    t = np.arange(0.5, reach, 0.5)
+    xy = np.rint(origin + t[:, None] * direction).astype(int)
+    inside = (xy[:, 0] >= 0) & (xy[:, 0] < rows.shape[1]) & (xy[:, 1] >= 0) & (xy[:, 1] < rows.shape[0])
+    hit = np.zeros(len(t), bool)
+    hit[inside] = rows[xy[inside, 1], xy[inside, 0]]
+    return float(t[np.argmax(hit)]) if hit.any() else None

@@ -8,7 +8,8 @@ from scipy.spatial import cKDTree
 
 from headland.edge.spacing import row_width_px
 from headland.mission.dubins import dubins_paths
-from headland.mission.lanes import complete_lanes, lane_order, lanes_between_rows, lanes_to_skip, pair_lanes
+from headland.mission.lane_completion import complete_lanes
+from headland.mission.lanes import lane_order, lanes_between_rows, lanes_to_skip, pair_lanes
 from headland.mission.route import _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
 from headland.models.fields import generate_field
