@@ -1,0 +1,57 @@
+"""Lane completion on generated fields: lanes recovered when the detector misses some, lanes invented.
+
+    python bench/complete_lanes.py [--fields 30] [--missed 0.125]
+
+Ground-truth waypoints of straight and curved fields (series 300). Per field, both ends of a random
+share of the lanes (outermost ones included) are dropped; the pairing, ``lanes_between_rows`` and
+``complete_lanes`` then run as in ``headland plan``. Prints lanes dropped, lanes still missing,
+completed lanes whose ends lie more than half a spacing from the true ends, and lanes added to a
+field whose detections were all there (invented).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from headland.mission.lane_completion import complete_lanes
+from headland.mission.lanes import lanes_between_rows, pair_lanes
+from headland.models.fields import generate_field
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--fields", type=int, default=30, help="fields per kind")
+    parser.add_argument("--missed", type=float, default=0.125, help="share of lanes dropped per field")
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    print(f"{'kind':8s} {'fields':>6s} {'dropped':>7s} {'missing':>7s} {'off':>4s} {'invented':>8s}")
+    for kind in ("straight", "curved"):
+        dropped = missing = off = invented = 0
+        for index in range(args.fields):
+            field = generate_field(300, index, kind)
+            n = len(field.rows) - 1
+            whole = complete_lanes(
+                lanes_between_rows(pair_lanes(field.waypoints, field.labels), field.mask), field.mask
+            )
+            invented += max(len(whole.lanes) - n, 0)
+
+            lost = rng.choice(n, max(1, round(n * args.missed)), replace=False)
+            kept = np.ones(len(field.waypoints), bool)
+            kept[np.concatenate([2 * lost, 2 * lost + 1])] = False
+            pairing = lanes_between_rows(pair_lanes(field.waypoints[kept], field.labels[kept]), field.mask)
+            completed = complete_lanes(pairing, field.mask)
+            dropped += len(lost)
+            missing += max(n - len(completed.lanes), 0)
+            starts, ends = field.waypoints[0::2], field.waypoints[1::2]
+            for lane in completed.lanes:
+                distance = np.maximum(
+                    np.linalg.norm(starts - lane.start_px, axis=1), np.linalg.norm(ends - lane.end_px, axis=1)
+                )
+                off += int(distance.min() > 0.5 * pairing.spacing_px)
+        print(f"{kind:8s} {args.fields:6d} {dropped:7d} {missing:7d} {off:4d} {invented:8d}")
+
+
+if __name__ == "__main__":
+    main()
