@@ -7,7 +7,6 @@ from concurrent.futures import ProcessPoolExecutor
 from functools import partial
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -24,11 +23,6 @@ def _write_one(
     return name, field.waypoints, field.labels
 
 
-def _one_thread() -> None:
-    # One process per core already: OpenCV's own threads would only fight the other workers.
-    cv2.setNumThreads(1)
-
-
 def generate_folder(
     out: Path, kind: str, count: int, seed: int, cfg: FieldConfig = FieldConfig(), workers: int | None = None
 ) -> Path:
@@ -37,7 +31,7 @@ def generate_folder(
     out.mkdir(parents=True, exist_ok=True)
     workers = workers or os.cpu_count() or 1
     job = partial(_write_one, seed=seed, kind=kind, out=out, cfg=cfg)
-    with ProcessPoolExecutor(workers, initializer=_one_thread) as pool:
+    with ProcessPoolExecutor(workers) as pool:
         entries = list(
             tqdm(
                 pool.map(job, range(count), chunksize=16),
