@@ -8,6 +8,8 @@ Generated fields are written in the same format, so every tool reads both.
 from __future__ import annotations
 
 import csv
+import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +19,7 @@ import numpy as np
 
 CSV_NAME = "waypoints.csv"
 CSV_HEADER = ("N_img", "x_wp", "y_wp", "class")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 @dataclass
@@ -69,10 +72,25 @@ def iter_folder(folder: Path, names: list[str] | None = None) -> Iterator[Labell
 
 
 def write_mask_png(path: Path, mask: np.ndarray) -> None:
-    """A 1-bit greyscale PNG: every PNG reader opens it as 0 / 255, at a sixth of the 8-bit file size."""
-    image = np.where(mask, 0, 255).astype(np.uint8)
-    if not cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_COMPRESSION, 1]):
-        raise OSError(f"{path}: could not write the mask")
+    """A 1-bit greyscale PNG, rows black: every reader opens it as 0 / 255, at a sixth of the size.
+
+    Written chunk by chunk here because packing the bits ourselves and deflating at level 1 takes
+    a quarter of OpenCV's time for the same file, which counts when generating thousands of masks.
+    """
+    height, width = mask.shape
+    scanlines = np.zeros((height, 1 + (width + 7) // 8), np.uint8)  # leading 0: filter type "none"
+    scanlines[:, 1:] = np.packbits(np.logical_not(mask), axis=1)  # free ground = 1 = white
+    header = struct.pack(">IIBBBBB", width, height, 1, 0, 0, 0, 0)  # 1 bit, greyscale, no interlace
+    Path(path).write_bytes(
+        PNG_SIGNATURE
+        + _png_chunk(b"IHDR", header)
+        + _png_chunk(b"IDAT", zlib.compress(scanlines.tobytes(), 1))
+        + _png_chunk(b"IEND", b"")
+    )
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
 
 def write_waypoints(path: Path, entries: list[tuple[str, np.ndarray, np.ndarray]]) -> None:

@@ -122,7 +122,7 @@ def _draw(rng: np.random.Generator, curved: bool, cfg: FieldConfig) -> Field:
     rows = _bent_rows(rng, starts, ends, polygon, cfg) if curved else None
     if rows is None:
         curved = False
-        rows = [_resample(np.stack([s, e])) for s, e in zip(starts, ends, strict=True)]
+        rows = _resample(np.stack([starts, ends], axis=1))
 
     if curved and not _rows_keep_apart(rows, 0.5 * spacing):
         raise _Rejected  # bent rows of unequal length can close in on, or cross, their neighbour
@@ -145,26 +145,35 @@ def lane_ends(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     At each end of a lane the shorter of its two rows decides where the lane begins: the waypoint
     is the midpoint between that row's end and the nearest point of the other row.
     """
-    points, labels = [], []
-    for a, b in zip(rows[:-1], rows[1:], strict=True):
-        for label, end in ((0, 0), (1, -1)):
-            inner, other = a, b
-            nearest = _nearest_index(other, inner[end])
-            # The neighbour stops first when its nearest point is its end; within 2 px, because the
-            # last resampled step can be a fraction of a pixel and the point jitter reorders it.
-            if (
-                min(np.linalg.norm(other[nearest] - other[0]), np.linalg.norm(other[nearest] - other[-1]))
-                <= 2
-            ):
-                inner, other = b, a
-                nearest = _nearest_index(other, inner[end])
-            points.append((inner[end] + other[nearest]) / 2)
-            labels.append(label)
-    return np.array(points).reshape(-1, 2), np.array(labels, dtype=np.int64)
+    n = len(rows)
+    length = np.array([len(r) for r in rows])
+    stack = np.full((n, length.max(), 2), np.inf)  # all rows at once; padding is never the nearest
+    for padded, row in zip(stack, rows, strict=True):
+        padded[: len(row)] = row
+    firsts, lasts = stack[:, 0], stack[np.arange(n), length - 1]
+    left, right = np.arange(n - 1), np.arange(1, n)  # the two rows of each lane
+
+    per_side = []
+    for ends in (firsts, lasts):
+        nearest = _nearest_indices(stack[right], ends[left])
+        on_right = stack[right, nearest]
+        # The neighbour stops first when its nearest point is its end; within 2 px, because the
+        # last resampled step can be a fraction of a pixel and the point jitter reorders it.
+        to_end = np.minimum(
+            np.linalg.norm(on_right - firsts[right], axis=1), np.linalg.norm(on_right - lasts[right], axis=1)
+        )
+        stops_first = to_end <= 2
+        inner, other = np.where(stops_first, right, left), np.where(stops_first, left, right)
+        nearest = _nearest_indices(stack[other], ends[inner])
+        per_side.append((ends[inner] + stack[other, nearest]) / 2)
+    waypoints = np.stack(per_side, axis=1).reshape(-1, 2)  # lane by lane: start side, end side
+    return waypoints, np.tile(np.array([0, 1], dtype=np.int64), n - 1)
 
 
-def _nearest_index(polyline: np.ndarray, point: np.ndarray) -> int:
-    return int(np.argmin(np.sum((polyline - point) ** 2, axis=1)))
+def _nearest_indices(polylines: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Index of the point of each (padded) polyline nearest to the matching point."""
+    offset = polylines - points[:, None]
+    return np.argmin(offset[..., 0] ** 2 + offset[..., 1] ** 2, axis=1)
 
 
 def _field_border(rng: np.random.Generator, cfg: FieldConfig) -> np.ndarray:
@@ -197,21 +206,18 @@ def _line_spans(origins: np.ndarray, direction: np.ndarray, polygon: np.ndarray)
 def _bent_rows(rng, starts, ends, polygon, cfg: FieldConfig) -> list[np.ndarray] | None:
     """Bezier rows sharing one control offset; None when 100 draws all leave the field."""
     t = np.linspace(0, 1, 64)[:, None]
+    s, e = starts[:, None], ends[:, None]  # (rows, 1, 2) against t (64, 1): all rows at once
     s_curve = rng.random() < cfg.s_curve_prob
     for _ in range(100):
         offset = rng.integers(-cfg.curve_offset, cfg.curve_offset + 1, 2).astype(float)
-        rows = []
-        for s, e in zip(starts, ends, strict=True):
-            if s_curve:  # cubic with opposite offsets: the S bends real fields show
-                c1, c2 = s + (e - s) / 3 + offset, s + 2 * (e - s) / 3 - offset
-                curve = (1 - t) ** 3 * s + 3 * t * (1 - t) ** 2 * c1 + 3 * t**2 * (1 - t) * c2 + t**3 * e
-            else:
-                c = (s + e) / 2 + offset
-                curve = (1 - t) ** 2 * s + 2 * t * (1 - t) * c + t**2 * e
-            rows.append(curve)
-        inside = _inside_convex(np.concatenate(rows), polygon, margin=cfg.end_jitter + 1)
-        if inside:
-            return [_resample(r) for r in rows]
+        if s_curve:  # cubic with opposite offsets: the S bends real fields show
+            c1, c2 = s + (e - s) / 3 + offset, s + 2 * (e - s) / 3 - offset
+            curves = (1 - t) ** 3 * s + 3 * t * (1 - t) ** 2 * c1 + 3 * t**2 * (1 - t) * c2 + t**3 * e
+        else:
+            c = (s + e) / 2 + offset
+            curves = (1 - t) ** 2 * s + 2 * t * (1 - t) * c + t**2 * e
+        if _inside_convex(curves.reshape(-1, 2), polygon, margin=cfg.end_jitter + 1):
+            return _resample(curves)
     return None
 
 
@@ -227,36 +233,58 @@ def _inside_convex(points: np.ndarray, polygon: np.ndarray, margin: float) -> bo
 
 
 def _rows_keep_apart(rows: list[np.ndarray], min_gap: float) -> bool:
-    """Whether every pair of neighbouring rows stays at least ``min_gap`` px apart."""
+    """Whether every pair of neighbouring rows stays at least ``min_gap`` px apart (every 3rd point).
+
+    Neighbours alternate in parity, so one search of the even rows' points among the odd rows'
+    answers for all pairs at once: a close point in a neighbouring row fails the field, none at all
+    passes it. Only where the closest is a row further off (rows that cross) is each pair looked at.
+    """
+    points = [r[::3] for r in rows]
+    row_of = np.repeat(np.arange(len(rows)), [len(p) for p in points])
+    points = np.concatenate(points)
+    odd = row_of % 2 == 1
+    tree = cKDTree(points[odd], balanced_tree=False, compact_nodes=False)  # quicker to build
+    distance, hit = tree.query(points[~odd], distance_upper_bound=min_gap)
+    close = distance < min_gap
+    apart = np.abs(row_of[~odd][close] - row_of[odd][hit[close]])
+    if np.any(apart == 1):
+        return False
+    if not np.any(close):
+        return True
     pairs = zip(rows[:-1], rows[1:], strict=True)
     return all(cKDTree(b[::3]).query(a[::3])[0].min() >= min_gap for a, b in pairs)
 
 
-def _resample(polyline: np.ndarray, step: float = 1.0) -> np.ndarray:
-    """Points every ``step`` px along a polyline, ends included."""
-    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    s = np.linspace(0, arc[-1], max(int(np.ceil(arc[-1] / step)) + 1, 2))
-    return np.stack([np.interp(s, arc, polyline[:, 0]), np.interp(s, arc, polyline[:, 1])], 1)
+def _resample(polylines: np.ndarray, step: float = 1.0) -> list[np.ndarray]:
+    """Points every ``step`` px along each polyline of a (rows, points, 2) stack, ends included."""
+    seg = np.linalg.norm(np.diff(polylines, axis=1), axis=2)
+    arcs = np.concatenate([np.zeros((len(polylines), 1)), np.cumsum(seg, axis=1)], axis=1)
+    rows = []
+    for line, arc in zip(polylines, arcs, strict=True):
+        s = np.linspace(0, arc[-1], max(int(np.ceil(arc[-1] / step)) + 1, 2))
+        rows.append(np.stack([np.interp(s, arc, line[:, 0]), np.interp(s, arc, line[:, 1])], 1))
+    return rows
 
 
 def _rasterise(rng: np.random.Generator, rows: list[np.ndarray], cfg: FieldConfig) -> np.ndarray:
     """Draw every row as a chain of discs, one dilation per disc radius (fast: no per-disc calls)."""
-    keep = []
-    for r in rows:
-        alive = np.ones(len(r), bool)
-        for i in np.flatnonzero(rng.random(len(r)) < cfg.hole_prob):
-            alive[i : i + rng.integers(cfg.hole_length[0], cfg.hole_length[1] + 1)] = False
-        keep.append(r[alive])
-    points = np.concatenate(keep)
+    alive = np.ones(sum(len(r) for r in rows), bool)
+    start = 0
+    for r in rows:  # holes: a few points at a time, never running on into the next row
+        end = start + len(r)
+        for i in start + np.flatnonzero(rng.random(len(r)) < cfg.hole_prob):
+            length = rng.integers(cfg.hole_length[0], cfg.hole_length[1] + 1)
+            alive[i : min(i + length, end)] = False
+        start = end
+    points = np.concatenate(rows)[alive]
     radii = np.rint(rng.uniform(*cfg.row_radius, len(points))).astype(int)
     xy = np.rint(points).astype(int)
     inside = (xy[:, 0] >= 0) & (xy[:, 0] < cfg.size) & (xy[:, 1] >= 0) & (xy[:, 1] < cfg.size)
+    pixel = xy[:, 1] * cfg.size + xy[:, 0]
     mask = np.zeros((cfg.size, cfg.size), np.uint8)
     for radius in np.unique(radii):
-        layer = np.zeros_like(mask)
-        sel = inside & (radii == radius)
-        layer[xy[sel, 1], xy[sel, 0]] = 1
+        centres = np.zeros_like(mask)
+        centres.ravel()[pixel[inside & (radii == radius)]] = 1
         disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
-        mask |= cv2.dilate(layer, disc)
-    return mask.astype(bool)
+        mask |= cv2.dilate(centres, disc)
+    return mask.view(bool)

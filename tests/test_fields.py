@@ -1,5 +1,6 @@
 """The synthetic field generator: determinism, geometry of the ground truth, the CLI."""
 
+import hashlib
 import subprocess
 import sys
 
@@ -8,7 +9,7 @@ import pytest
 
 from headland.edge.grid import cell_of
 from headland.edge.labelled import iter_folder
-from headland.models.fields import generate_field, lane_ends
+from headland.models.fields import GENERATOR_VERSION, _rows_keep_apart, generate_field, lane_ends
 from headland.models.generate import generate_folder
 
 
@@ -18,6 +19,53 @@ def test_same_seed_same_field_other_seed_other_field():
     assert np.array_equal(a.waypoints, b.waypoints)
     c = generate_field(8, 3, "mixed")
     assert not np.array_equal(a.mask, c.mask)
+
+
+# Fields of series 2026, 0-5 straight and 0-5 curved: masks and waypoints to 0.01 px. Training
+# caches are named by GENERATOR_VERSION, so a change that moves any field must bump it (and record
+# the new fingerprint here); a speed-up must leave the fields as they are.
+FINGERPRINTS = {"3": "522c73b303d2f3f2"}
+
+
+def test_the_fields_are_the_ones_recorded_for_this_generator_version():
+    digest = hashlib.sha256()
+    for kind in ("straight", "curved"):
+        for index in range(6):
+            f = generate_field(2026, index, kind)
+            digest.update(np.packbits(f.mask).tobytes())
+            digest.update(np.round(f.waypoints, 2).tobytes())
+            digest.update(f.labels.tobytes())
+    assert digest.hexdigest()[:16] == FINGERPRINTS[GENERATOR_VERSION]
+
+
+def _narrowest_gap(rows):
+    """Closest approach of neighbouring rows, every 3rd point, pair by pair: the rule's definition."""
+    return min(
+        np.min(np.linalg.norm(a[::3, None] - b[None, ::3], axis=2))
+        for a, b in zip(rows[:-1], rows[1:], strict=True)
+    )
+
+
+def test_keeping_rows_apart_answers_as_checking_each_pair():
+    # Three short rows 10 px apart, and a fourth that comes round their ends to pass 3 px from the
+    # first: close to a row that is not its neighbour, which the one-search shortcut must not
+    # mistake for a failure; then the same with it also too close to its neighbour.
+    x = np.arange(0.0, 101.0)
+    short = [np.stack([x, np.full_like(x, y)], 1) for y in (0.0, 10.0, 20.0)]
+    around = np.concatenate(
+        [
+            np.stack([np.arange(0.0, 151.0), np.full(151, 30.0)], 1),
+            np.stack([np.full(34, 150.0), np.arange(30.0, -4.0, -1.0)], 1),
+            np.stack([np.arange(150.0, 49.0, -1.0), np.full(101, -3.0)], 1),
+        ]
+    )
+    cases = [(short + [around], 5.0), (short + [around], 11.0)]
+    for index in range(20):  # and generated curved fields, at gaps either side of their narrowest
+        rows = generate_field(5, index, "curved").rows
+        cases += [(rows, _narrowest_gap(rows) * 0.99), (rows, _narrowest_gap(rows) * 1.01)]
+    answers = [_rows_keep_apart(rows, gap) for rows, gap in cases]
+    assert answers == [_narrowest_gap(rows) >= gap for rows, gap in cases]
+    assert answers[:2] == [True, False]
 
 
 @pytest.mark.parametrize("kind", ["straight", "curved"])

@@ -12,7 +12,7 @@ import tifffile
 
 from headland.edge import mask_io
 from headland.edge.georef import Georef, write_geotiff, write_world_file
-from headland.edge.labelled import read_mask_png
+from headland.edge.labelled import read_mask_png, write_mask_png
 from headland.edge.mask_io import MaskError, MaskLimits, read_mask
 
 REAL_MASK = Path("/work/shared/data/real-straight-dev/img1.png")
@@ -59,6 +59,19 @@ def test_auto_polarity_finds_the_rows_as_the_smaller_part(tmp_path, row_value, g
     mask = read_mask(path)
     assert mask.polarity == polarity and mask.rows.dtype == bool
     assert np.array_equal(mask.rows, _field()) and mask.georef is None and mask.source == path
+
+
+def test_written_masks_are_1_bit_pngs_that_read_back_as_written(tmp_path):
+    rng = np.random.default_rng(0)
+    for shape in [(40, 60), (37, 61), (1, 9), (13, 1)]:  # widths that do and do not fill whole bytes
+        rows = rng.random(shape) < 0.2
+        path = tmp_path / f"{shape[0]}x{shape[1]}.png"
+        write_mask_png(path, rows)
+        assert path.read_bytes()[24:26] == bytes([1, 0])  # IHDR: bit depth 1, greyscale
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        assert np.array_equal(image, np.where(rows, 0, 255).astype(np.uint8))  # rows black
+        assert np.array_equal(read_mask_png(path), rows)
+        assert np.array_equal(read_mask(path, polarity="dark-rows").rows, rows)
 
 
 def test_a_set_polarity_is_obeyed_even_where_auto_could_not_tell(tmp_path):
