@@ -2,8 +2,9 @@
 
     python bench/generate.py [--count 500] [--workers 2]
 
-Prints masks per second (800x800, all workers) and a table: waypoints per image, row-pixel
-fraction, row spacing (spectral estimate, px) and row width (px), median [10th - 90th percentile].
+Prints masks per second (800x800, all workers; mixed also with one worker) and a table: waypoints
+per image, row-pixel fraction, row spacing (spectral estimate, px) and row width (px), median
+[10th - 90th percentile].
 """
 
 from __future__ import annotations
@@ -52,6 +53,11 @@ def main() -> None:
             rate = args.count / (time.perf_counter() - start)
             print(f"{kind:8s}: {rate:6.1f} masks/s (800x800, {args.workers} workers, PNG + CSV written)")
             sets[f"ours-{kind}"] = out
+        # The same mixed set in one process: how much the second core adds on this machine.
+        start = time.perf_counter()
+        generate_folder(Path(tmp) / "mixed-1", "mixed", args.count, seed=1000, workers=1)
+        single = args.count / (time.perf_counter() - start)
+        print(f"mixed   : {single:6.1f} masks/s with 1 worker ({args.workers} workers: {rate / single:.2f}x)")
         for name in ("synth-straight-dev", "synth-curved-dev", "real-straight-dev", "real-curved-dev"):
             if (SHARED / name).is_dir():
                 sets[name] = SHARED / name
