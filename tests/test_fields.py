@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from headland.edge.grid import cell_of
 from headland.edge.labelled import iter_folder
@@ -62,7 +63,8 @@ def test_keeping_rows_apart_answers_as_checking_each_pair():
     cases = [(short + [around], 5.0), (short + [around], 11.0)]
     for index in range(20):  # and generated curved fields, at gaps either side of their narrowest
         rows = generate_field(5, index, "curved").rows
-        cases += [(rows, _narrowest_gap(rows) * 0.99), (rows, _narrowest_gap(rows) * 1.01)]
+        narrowest = _narrowest_gap(rows)
+        cases += [(rows, narrowest * 0.99), (rows, narrowest * 1.01)]
     answers = [_rows_keep_apart(rows, gap) for rows, gap in cases]
     assert answers == [_narrowest_gap(rows) >= gap for rows, gap in cases]
     assert answers[:2] == [True, False]
@@ -81,7 +83,7 @@ def test_ground_truth_geometry(kind):
             for end, wp in zip((0, -1), f.waypoints[2 * lane : 2 * lane + 2], strict=True):
                 # Between the two rows: the midpoint of a point of one row and a point of the other.
                 mirrored = 2 * wp - a
-                gap = np.min(np.linalg.norm(mirrored[:, None] - b[None], axis=2))
+                gap = cKDTree(b).query(mirrored)[0].min()
                 assert gap < 1.0
                 # At the lane's end: no farther from one of the two row ends than they are apart.
                 ends_apart = np.linalg.norm(a[end] - b[end])
