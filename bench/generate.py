@@ -4,7 +4,8 @@
 
 Prints masks per second (800x800, all workers; mixed also with one worker) and a table: waypoints
 per image, row-pixel fraction, row spacing (spectral estimate, px) and row width (px), median
-[10th - 90th percentile].
+[10th - 90th percentile]; and "deep ends", the share of all lane ends that lie more than two row
+spacings inside the outline (convex hull) of the rows: staggered and notched headlands.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from headland.edge.labelled import iter_folder
@@ -23,13 +25,22 @@ from headland.models.generate import generate_folder
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
+def depth_in_spacings(mask: np.ndarray, waypoints: np.ndarray, spacing: float) -> np.ndarray:
+    """How far each waypoint lies inside the convex hull of the row pixels, in row spacings."""
+    ys, xs = np.nonzero(mask)
+    hull = cv2.convexHull(np.stack([xs, ys], 1).astype(np.float32))
+    return np.array([cv2.pointPolygonTest(hull, (float(x), float(y)), True) for x, y in waypoints]) / spacing
+
+
 def folder_stats(folder: Path) -> dict[str, np.ndarray]:
-    stats = {"waypoints": [], "row fraction": [], "spacing px": [], "width px": []}
+    stats = {"waypoints": [], "row fraction": [], "spacing px": [], "width px": [], "depth": []}
     for item in iter_folder(folder):
+        spacing = row_spacing_px(item.mask)
         stats["waypoints"].append(len(item.waypoints))
         stats["row fraction"].append(item.mask.mean())
-        stats["spacing px"].append(row_spacing_px(item.mask))
+        stats["spacing px"].append(spacing)
         stats["width px"].append(row_width_px(item.mask))
+        stats["depth"].extend(depth_in_spacings(item.mask, item.waypoints, spacing))
     return {k: np.array(v, float) for k, v in stats.items()}
 
 
@@ -64,7 +75,7 @@ def main() -> None:
 
         header = (
             f"| {'set':20s} | {'masks':>5s} | {'waypoints':>15s} | {'row fraction':>19s} | "
-            f"{'spacing px':>18s} | {'width px':>15s} |"
+            f"{'spacing px':>18s} | {'width px':>15s} | {'deep ends':>9s} |"
         )
         print()
         print(header)
@@ -74,7 +85,7 @@ def main() -> None:
             print(
                 f"| {name:20s} | {len(s['waypoints']):5d} | {cell(s['waypoints'], 0):>15s} | "
                 f"{cell(s['row fraction'], 3):>19s} | {cell(s['spacing px'], 1):>18s} | "
-                f"{cell(s['width px'], 2):>15s} |"
+                f"{cell(s['width px'], 2):>15s} | {np.mean(s['depth'] > 2):9.3f} |"
             )
 
 

@@ -2,8 +2,10 @@
 
 The recipe follows the ClusterWay generator (``shared/reference/model.md``): n rows at a random
 heading inside a field border, rows clipped or shortened, optionally bent into a Bezier curve,
-drawn as chains of small discs with holes, then a small zoom-out. Every random draw comes from one
-``numpy.random.Generator`` seeded per field, so a (seed, index) pair always gives the same field.
+drawn as chains of small discs with holes, then a small zoom-out. Beyond the paper, runs of
+neighbouring rows are cut short for the staggered and notched headlands of real fields. Every
+random draw comes from one ``numpy.random.Generator`` seeded per field, so a (seed, index) pair
+always gives the same field.
 
 Ground truth: for each pair of adjacent rows and each end of the field, the lane entry is the
 midpoint between the end of the shorter row and the nearest point of its neighbour. That gives
@@ -20,7 +22,8 @@ from scipy.spatial import cKDTree
 
 from headland.edge.grid import cell_of
 
-GENERATOR_VERSION = "3"  # 3: lane ends where a row's last step is tiny (v2 took the longer row)
+# 4: runs of rows cut short (ragged headlands); 3: lane ends where a row's last step is tiny.
+GENERATOR_VERSION = "4"
 KINDS = ("straight", "curved", "mixed")
 
 
@@ -46,6 +49,12 @@ class FieldConfig:
     hole_prob: float = 0.001
     hole_length: tuple[int, int] = (3, 6)
     zoom: tuple[float, float] = (0.9, 1.0)
+    # Real headlands are staggered or notched: 16-20% of the lane ends of the real dev masks lie more
+    # than 2 row spacings inside the outline (convex hull) of the rows, against 1-3% of fields from
+    # the paper's recipe (bench/generate.py, "deep ends"). These three give 15-17%.
+    ragged_prob: float = 0.6
+    ragged_runs: int = 3  # up to this many runs of neighbouring rows cut short, at each end
+    ragged_depth: tuple[float, float] = (0.05, 0.4)  # how far a run is cut in, of the canvas size
 
 
 @dataclass
@@ -126,6 +135,8 @@ def _draw(rng: np.random.Generator, curved: bool, cfg: FieldConfig) -> Field:
 
     if curved and not _rows_keep_apart(rows, 0.5 * spacing):
         raise _Rejected  # bent rows of unequal length can close in on, or cross, their neighbour
+    if rng.random() < cfg.ragged_prob:
+        rows = _cut_short(rng, rows, cfg)
     zoom = rng.uniform(*cfg.zoom)
     shift = rng.uniform(0, (1 - zoom) * size, 2)
     rows = [r * zoom + shift for r in rows]
@@ -230,6 +241,24 @@ def _inside_convex(points: np.ndarray, polygon: np.ndarray, margin: float) -> bo
     cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
     inward_distance = winding * cross / np.linalg.norm(edges, axis=1)
     return bool(np.all(inward_distance >= -margin))
+
+
+def _cut_short(rng: np.random.Generator, rows: list[np.ndarray], cfg: FieldConfig) -> list[np.ndarray]:
+    """Runs of neighbouring rows cut short at one end by the same depth: staggered headlands and
+    notched outlines (a corner left out, a missing block of vines), as real fields have them."""
+    n = len(rows)
+    cut = np.zeros((n, 2), int)  # points removed at the start and at the end of each row
+    for side in (0, 1):
+        for _ in range(rng.integers(0, cfg.ragged_runs + 1)):
+            first, count = rng.integers(0, n), rng.integers(1, max(n // 2, 1) + 1)
+            depth = int(rng.uniform(*cfg.ragged_depth) * cfg.size)  # points are 1 px apart
+            cut[first : first + count, side] = np.maximum(cut[first : first + count, side], depth)
+    kept = []
+    for row, (start, end) in zip(rows, cut, strict=True):
+        if len(row) - start - end < 2 * cfg.min_end_distance:  # too little left: leave it whole
+            start, end = 0, 0
+        kept.append(row[start : len(row) - end])
+    return kept
 
 
 def _rows_keep_apart(rows: list[np.ndarray], min_gap: float) -> bool:

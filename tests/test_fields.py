@@ -4,13 +4,20 @@ import hashlib
 import subprocess
 import sys
 
+import cv2
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
 from headland.edge.grid import cell_of
 from headland.edge.labelled import iter_folder
-from headland.models.fields import GENERATOR_VERSION, _rows_keep_apart, generate_field, lane_ends
+from headland.models.fields import (
+    GENERATOR_VERSION,
+    FieldConfig,
+    _rows_keep_apart,
+    generate_field,
+    lane_ends,
+)
 from headland.models.generate import generate_folder
 
 
@@ -25,7 +32,7 @@ def test_same_seed_same_field_other_seed_other_field():
 # Fields of series 2026, 0-5 straight and 0-5 curved: masks and waypoints to 0.01 px. Training
 # caches are named by GENERATOR_VERSION, so a change that moves any field must bump it (and record
 # the new fingerprint here); a speed-up must leave the fields as they are.
-FINGERPRINTS = {"3": "522c73b303d2f3f2"}
+FINGERPRINTS = {"4": "31fe3fc86f2f0767"}
 
 
 def test_the_fields_are_the_ones_recorded_for_this_generator_version():
@@ -88,6 +95,22 @@ def test_ground_truth_geometry(kind):
                 # At the lane's end: no farther from one of the two row ends than they are apart.
                 ends_apart = np.linalg.norm(a[end] - b[end])
                 assert min(np.linalg.norm(a[end] - wp), np.linalg.norm(b[end] - wp)) <= ends_apart / 2 + 1.0
+
+
+def _lane_ends_inside_the_outline(f, spacings=2.0):
+    """Share of lane ends more than ``spacings`` row spacings inside the convex hull of the rows."""
+    hull = cv2.convexHull(np.concatenate(f.rows).astype(np.float32))
+    depth = [cv2.pointPolygonTest(hull, (float(x), float(y)), True) for x, y in f.waypoints]
+    return np.mean(np.array(depth) > spacings * f.spacing)
+
+
+def test_ragged_fields_have_lane_ends_inside_their_outline():
+    ragged, even = FieldConfig(ragged_prob=1.0), FieldConfig(ragged_prob=0.0)
+    fields = {c: [generate_field(8, i, "mixed", c) for i in range(30)] for c in (ragged, even)}
+    deep = {c: np.mean([_lane_ends_inside_the_outline(f) for f in fields[c]]) for c in fields}
+    assert deep[ragged] > 0.15 and deep[even] < 0.05  # real dev masks: 0.16-0.20
+    # No row is cut to a stub: what is left is at least two end distances long (points 1 px apart).
+    assert min(len(r) for f in fields[ragged] for r in f.rows) >= 2 * ragged.min_end_distance
 
 
 def test_rows_are_drawn_where_the_centrelines_run():
