@@ -74,6 +74,16 @@ class _Field:
         free = np.ones((h + 2 * pad_px, w + 2 * pad_px), np.uint8)
         free[pad_px : pad_px + h, pad_px : pad_px + w] = ~np.asarray(rows, bool)
         self.row_distance = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        self.row_xy = np.argwhere(rows)[:, ::-1].astype(float)
+
+    def reach_between(self, a: np.ndarray, b: np.ndarray, outward: np.ndarray) -> float:
+        """How far along ``outward`` the rows between the lines through ``a`` and ``b`` (both along
+        ``outward``) stick out: where a turn from one lane to the other clears them all."""
+        across = np.array([-outward[1], outward[0]])
+        lo, hi = sorted((float(a @ across), float(b @ across)))
+        offset = self.row_xy @ across
+        between = (offset > lo + 1.0) & (offset < hi - 1.0)
+        return float(np.max(self.row_xy[between] @ outward)) if between.any() else -math.inf
 
     def _too_close(self, points_px: np.ndarray) -> np.ndarray:
         """Canvas (x, y) of the samples, every half pixel, closer to a row than half the rover width."""
@@ -223,22 +233,41 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
     """The shortest Dubins turn that stays off the rows and inside the fence.
 
     Where the headland is a staircase of row ends, the direct turn clips a row end between the two
-    lanes; the rover then drives further out of the lane first. Returns the turn, the two points
-    where it leaves and rejoins the lane lines, and whether it fits (else the shortest direct turn).
+    lanes; the rover then drives further out of the lane first, past a row that sticks out between
+    the two lanes if need be, as far as the fence allows. Returns the turn, the two points where it
+    leaves and rejoins the lane lines, and whether it fits (else the shortest direct turn).
     """
     (p0, h0), (p1, h1) = exit_pose, entry_pose
     a0, a1 = math.atan2(h0[1], h0[0]), math.atan2(h1[1], h1[0])
-    # Second try: first bring the nearer lane end level with the further one (a slanted headland).
+    # Second try: first bring the nearer lane end level with the further one (a slanted headland);
+    # third: first drive out level with the furthest row end between the two lanes (a lane deep in
+    # a notch, or a longer row between them).
     level0, level1 = max(0.0, float((p1 - p0) @ h0)), max(0.0, float((p0 - p1) @ -h1))
-    for base0, base1 in ((0.0, 0.0), (level0, level1)):
-        for further in np.arange(0.0, 6.01, 0.25) * radius_px:
-            q0, q1 = p0 + (base0 + further) * h0, p1 - (base1 + further) * h1
+    clear0 = max(0.0, grid.reach_between(p0, p1, h0) - float(p0 @ h0))
+    clear1 = max(0.0, grid.reach_between(p0, p1, -h1) - float(p1 @ -h1))
+    reach = np.concatenate([np.arange(0.0, 6.0, 0.25), np.arange(6.0, 100.0, 1.0)]) * radius_px
+    room0, room1 = _room(fence, p0, h0, reach), _room(fence, p1, -h1, reach)
+    for base0, base1 in ((0.0, 0.0), (level0, level1), (clear0, clear1)):
+        for further in reach:
+            out0, out1 = base0 + further, base1 + further
+            if out0 > room0 and out1 > room1:
+                break
+            # Where the fence stops one side, the other goes on out: a row that sticks out beside
+            # one lane is passed on that side.
+            q0, q1 = p0 + min(out0, room0) * h0, p1 - min(out1, room1) * h1
             for path in dubins_paths((q0[0], q0[1], a0), (q1[0], q1[1], a1), radius_px):
                 points = path.sample(step_px)[:, :2]
                 if grid.crossings(points) == 0 and _inside(fence, points).all():
                     return points, q0, q1, True
     shortest = dubins_paths((p0[0], p0[1], a0), (p1[0], p1[1], a1), radius_px)[0]
     return shortest.sample(step_px)[:, :2], p0, p1, False
+
+
+def _room(fence: np.ndarray, point: np.ndarray, heading: np.ndarray, reach: np.ndarray) -> float:
+    """How far (one of ``reach``, increasing) the rover can drive from ``point`` along ``heading``
+    and still be inside the fence."""
+    inside = _inside(fence, point + reach[:, None] * heading)
+    return float(reach[-1] if inside.all() else reach[max(int(np.argmin(inside)) - 1, 0)])
 
 
 def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, turn_failures) -> dict:

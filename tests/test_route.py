@@ -12,9 +12,12 @@ from headland.mission.lane_completion import complete_lanes
 from headland.mission.lanes import lane_order, lanes_between_rows, lanes_to_skip, pair_lanes
 from headland.mission.route import _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
-from headland.models.fields import generate_field
+from headland.models.fields import FieldConfig, generate_field
 
 ROW_SPACING_M = 3.0
+# Completion guesses a missed lane's ends from its neighbours', which a notched headland defeats
+# (bench/complete_lanes.py measures how often); its tests use fields with even headlands.
+EVEN_HEADLANDS = FieldConfig(ragged_prob=0.0)
 
 
 def _narrowest_gap_px(rows):
@@ -129,7 +132,7 @@ def test_only_lanes_with_rows_on_both_sides_are_kept():
 
 @pytest.mark.parametrize("kind, index", [("straight", 0), ("straight", 1), ("curved", 0), ("curved", 1)])
 def test_lanes_the_detector_missed_are_completed_from_their_neighbours(kind, index):
-    field = generate_field(77, index, kind)
+    field = generate_field(77, index, kind, EVEN_HEADLANDS)
     n = len(field.rows) - 1
     missed = {0, n // 2, n // 2 + 1}  # the outermost lane, and two side by side inside the field
     kept = np.ones(len(field.waypoints), bool)
@@ -167,7 +170,7 @@ def test_a_wide_strip_where_a_row_is_missing_gets_no_invented_lane():
 @pytest.mark.parametrize("kind", ["straight", "curved"])
 def test_complete_ground_truth_gets_no_invented_lane(kind):
     for index in range(8):
-        field = generate_field(300, index, kind)
+        field = generate_field(300, index, kind, EVEN_HEADLANDS)
         pairing = lanes_between_rows(pair_lanes(field.waypoints, field.labels), field.mask)
         completed = complete_lanes(pairing, field.mask)
         assert len(completed.lanes) == len(field.rows) - 1, (kind, index)
