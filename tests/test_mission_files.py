@@ -10,18 +10,25 @@ import pytest
 from pymavlink import mavwp
 
 from headland.edge.georef import GeoTransformer
+from headland.edge.labelled import LabelledMask, read_waypoints
+from headland.edge.mask_io import read_mask
 from headland.edge.plan import PlanError, plan_mask
 from headland.mission.items import Command
 from headland.mission.rover import RoverConfig
-from headland.models.fields import generate_field
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "vineyard.tif"
 
 
+def _example() -> LabelledMask:
+    """The bundled example's mask and its ground-truth lane ends (examples/make_field.py)."""
+    xy, cls = read_waypoints(EXAMPLE.parent)["vineyard"]
+    return LabelledMask("vineyard", read_mask(EXAMPLE).rows, xy, cls)
+
+
 @pytest.fixture(scope="module")
 def planned(tmp_path_factory):
-    """The bundled example planned from its generator's ground-truth waypoints (no model)."""
-    field = generate_field(2026, 10, "curved")  # examples/make_field.py
+    """The bundled example planned from its ground-truth waypoints (no model)."""
+    field = _example()
     out = tmp_path_factory.mktemp("plan") / "vineyard"
     rover = RoverConfig(implement="servo")
     result = plan_mask(EXAMPLE, out, lambda rows: (field.waypoints, field.labels), rover)
@@ -33,7 +40,7 @@ def test_the_plan_passes_its_checks_and_reports_them(planned):
     report = json.loads((result.out_dir / "report.json").read_text())
     assert report["passed"] is True
     assert set(report["checks"]) >= {"lanes_covered_once", "no_row_crossing", "turn_radius", "inside_fence"}
-    assert report["counts"]["lanes"] == len(field.rows) - 1
+    assert report["counts"]["lanes"] == len(field.waypoints) // 2
     assert report["route"]["length_m"] > report["route"]["lane_length_m"] > 0
     assert abs(report["row_spacing"]["m"] - 2.8) < 0.15
     assert {"read_mask", "waypoints", "lanes", "route", "geodesy", "mission", "write"} <= set(
@@ -128,7 +135,7 @@ def test_waypoints_land_where_the_mask_says(planned):
 
 
 def test_a_mask_without_georeference_plans_in_metres_only(tmp_path):
-    field = generate_field(2026, 10, "curved")
+    field = _example()
     png = tmp_path / "field.png"
     cv2.imwrite(str(png), np.where(field.mask, 0, 255).astype(np.uint8))
     detect = lambda rows: (field.waypoints, field.labels)  # noqa: E731
@@ -142,14 +149,14 @@ def test_a_mask_without_georeference_plans_in_metres_only(tmp_path):
 
 
 def test_a_lane_the_detector_missed_is_planned_and_marked_inferred(tmp_path):
-    field = generate_field(2026, 10, "curved")
+    field = _example()
     kept = np.ones(len(field.waypoints), bool)
     kept[[16, 17]] = False  # both ends of lane 8 of 17
     detect = lambda rows: (field.waypoints[kept], field.labels[kept])  # noqa: E731
     result = plan_mask(EXAMPLE, tmp_path / "vineyard", detect)
     report = json.loads((result.out_dir / "report.json").read_text())
     assert report["passed"], {k: c["detail"] for k, c in report["checks"].items() if not c["passed"]}
-    assert report["counts"]["lanes"] == len(field.rows) - 1 and report["counts"]["completed_lanes"] == 1
+    assert report["counts"]["lanes"] == len(field.waypoints) // 2 and report["counts"]["completed_lanes"] == 1
     collection = json.loads((result.out_dir / "vineyard.geojson").read_text())
     kinds = [f["properties"]["kind"] for f in collection["features"]]
     assert kinds.count("inferred_lane_end") == 2 and kinds.count("waypoint") == len(field.waypoints) - 2
