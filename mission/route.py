@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -74,7 +75,11 @@ class _Field:
         free = np.ones((h + 2 * pad_px, w + 2 * pad_px), np.uint8)
         free[pad_px : pad_px + h, pad_px : pad_px + w] = ~np.asarray(rows, bool)
         self.row_distance = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        self.row_xy = np.argwhere(rows)[:, ::-1].astype(float)
+        self.rows = rows
+
+    @cached_property
+    def row_xy(self) -> np.ndarray:
+        return np.argwhere(self.rows)[:, ::-1].astype(float)
 
     def reach_between(self, a: np.ndarray, b: np.ndarray, outward: np.ndarray) -> float:
         """How far along ``outward`` the rows between the lines through ``a`` and ``b`` (both along
@@ -239,17 +244,22 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
     """
     (p0, h0), (p1, h1) = exit_pose, entry_pose
     a0, a1 = math.atan2(h0[1], h0[0]), math.atan2(h1[1], h1[0])
-    # Second try: first bring the nearer lane end level with the further one (a slanted headland);
-    # third: first drive out level with the furthest row end between the two lanes (a lane deep in
-    # a notch, or a longer row between them).
-    level0, level1 = max(0.0, float((p1 - p0) @ h0)), max(0.0, float((p0 - p1) @ -h1))
-    clear0 = max(0.0, grid.reach_between(p0, p1, h0) - float(p0 @ h0))
-    clear1 = max(0.0, grid.reach_between(p0, p1, -h1) - float(p1 @ -h1))
-    reach = np.concatenate([np.arange(0.0, 6.0, 0.25), np.arange(6.0, 100.0, 1.0)]) * radius_px
-    room0, room1 = _room(fence, p0, h0, reach), _room(fence, p1, -h1, reach)
-    for base0, base1 in ((0.0, 0.0), (level0, level1), (clear0, clear1)):
-        for further in reach:
-            out0, out1 = base0 + further, base1 + further
+
+    def starts():  # how far out each side drives before the turn; the costly look last
+        yield 0.0, 0.0
+        # Bring the nearer lane end level with the further one (a slanted headland).
+        yield max(0.0, float((p1 - p0) @ h0)), max(0.0, float((p0 - p1) @ -h1))
+        # Level with the furthest row end between the lanes (a lane deep in a notch, a longer row).
+        yield (
+            max(0.0, grid.reach_between(p0, p1, h0) - float(p0 @ h0)),
+            max(0.0, grid.reach_between(p0, p1, -h1) - float(p1 @ -h1)),
+        )
+
+    further = np.arange(0.0, 6.01, 0.25) * radius_px
+    room0, room1 = _room(fence, p0, h0), _room(fence, p1, -h1)
+    for base0, base1 in starts():
+        for extra in further:
+            out0, out1 = base0 + extra, base1 + extra
             if out0 > room0 and out1 > room1:
                 break
             # Where the fence stops one side, the other goes on out: a row that sticks out beside
@@ -263,9 +273,10 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
     return shortest.sample(step_px)[:, :2], p0, p1, False
 
 
-def _room(fence: np.ndarray, point: np.ndarray, heading: np.ndarray, reach: np.ndarray) -> float:
-    """How far (one of ``reach``, increasing) the rover can drive from ``point`` along ``heading``
-    and still be inside the fence."""
+def _room(fence: np.ndarray, point: np.ndarray, heading: np.ndarray, step_px: float = 1.0) -> float:
+    """How far the rover can drive from ``point`` along ``heading`` and still be inside the fence."""
+    size = float(np.max(fence.max(axis=0) - fence.min(axis=0)))
+    reach = np.arange(0.0, size + step_px, step_px)
     inside = _inside(fence, point + reach[:, None] * heading)
     return float(reach[-1] if inside.all() else reach[max(int(np.argmin(inside)) - 1, 0)])
 
