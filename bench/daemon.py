@@ -29,8 +29,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from headland.edge.daemon.inbox import InotifyWatch
 from headland.edge.georef import Georef, write_geotiff
-from headland.edge.inbox import InotifyWatch
 from headland.edge.labelled import write_waypoints
 from headland.edge.plan import DEFAULT_MODEL
 from headland.models.fields import generate_field
@@ -112,7 +112,7 @@ def main() -> None:
         command = [
             sys.executable,
             "-m",
-            "headland.edge.daemon_cli",
+            "headland.edge.daemon.cli",
             "daemon",
             "--config",
             str(tmp / "edge.toml"),

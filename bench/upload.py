@@ -12,10 +12,10 @@ import math
 import time
 
 from headland.mission.items import Command, Frame, MissionItem
-from headland.mission.lossy_link import LOOPBACK, LossyLink
-from headland.mission.mavlink_client import MissionClient
-from headland.mission.mavlink_link import VehicleLink
-from headland.mission.mavlink_sim_vehicle import MavsdkVehicle
+from headland.mission.mavlink.client import MissionClient
+from headland.mission.mavlink.link import VehicleLink
+from headland.mission.mavlink.testing.lossy_link import LOOPBACK, LossyLink
+from headland.mission.mavlink.testing.sim_vehicle import MavsdkVehicle
 
 
 def rows_mission(n: int) -> list[MissionItem]:

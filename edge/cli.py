@@ -133,7 +133,7 @@ def _add_evaluate(sub) -> None:
 
 
 def _add_daemon(sub) -> None:
-    from headland.edge.daemon_cli import add_daemon_arguments, run_daemon_command  # heavy imports run later
+    from headland.edge.daemon.cli import add_daemon_arguments, run_daemon_command  # heavy imports run later
 
     p = sub.add_parser(
         "daemon", help="watch an inbox folder and plan every mask dropped there (systemd service)"
@@ -143,7 +143,7 @@ def _add_daemon(sub) -> None:
 
 
 def _add_status(sub) -> None:
-    from headland.edge.daemon_cli import add_status_arguments, run_status_command
+    from headland.edge.daemon.cli import add_status_arguments, run_status_command
 
     p = sub.add_parser("status", help="what the edge daemon is doing (reads its status.json)")
     add_status_arguments(p)
@@ -151,7 +151,7 @@ def _add_status(sub) -> None:
 
 
 def _add_upload(sub) -> None:
-    from headland.mission.mavlink_cli import add_upload_arguments, run_upload_command
+    from headland.mission.mavlink.cli import add_upload_arguments, run_upload_command
 
     p = sub.add_parser("upload", help="upload a QGroundControl .plan to the rover over MAVLink and verify it")
     add_upload_arguments(p)

@@ -38,7 +38,7 @@ from test_daemon_harness import (
     write_world_files,
 )
 
-from headland.edge.daemon import TEST_CRASH_ENV
+from headland.edge.daemon.loop import TEST_CRASH_ENV
 from headland.edge.georef import write_geotiff
 from headland.edge.labelled import write_mask_png
 

@@ -160,7 +160,7 @@ def write_config(path: Path, root: Path, top: dict, **tables: dict) -> Path:
 
 def daemon_command(*args: str) -> list[str]:
     """The handler the CLI wires as ``headland daemon`` / ``headland status``, run as a module."""
-    return [sys.executable, "-m", "headland.edge.daemon_cli", *args]
+    return [sys.executable, "-m", "headland.edge.daemon.cli", *args]
 
 
 class DaemonProcess:

@@ -11,11 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from headland.edge import inbox as inbox_module
-from headland.edge.daemon_cli import describe, main
-from headland.edge.daemon_config import ConfigError, check_config, load_config
-from headland.edge.daemon_waypoints import WaypointSource, WaypointsUnavailable
-from headland.edge.inbox import (
+from headland.edge.daemon import inbox as inbox_module
+from headland.edge.daemon.cli import describe, main
+from headland.edge.daemon.config import ConfigError, check_config, load_config
+from headland.edge.daemon.inbox import (
     AttemptLedger,
     Inbox,
     filesystem_type,
@@ -23,6 +22,7 @@ from headland.edge.inbox import (
     rename_noreplace,
     write_atomic,
 )
+from headland.edge.daemon.waypoints import WaypointSource, WaypointsUnavailable
 from headland.edge.labelled import write_waypoints
 from headland.edge.plan import DEFAULT_MODEL
 

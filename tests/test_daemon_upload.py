@@ -21,11 +21,11 @@ from test_daemon_harness import (
 )
 
 from headland.mission.items import MissionItem, MissionType
-from headland.mission.lossy_link import LOOPBACK, free_udp_port
-from headland.mission.mavlink_verify import item_difference
-from headland.mission.plan_reader import read_plan
+from headland.mission.mavlink.plan_reader import read_plan
+from headland.mission.mavlink.testing.lossy_link import LOOPBACK, free_udp_port
+from headland.mission.mavlink.verify import item_difference
 
-sim = pytest.importorskip("headland.mission.mavlink_sim_vehicle", reason="needs the mavsdk package")
+sim = pytest.importorskip("headland.mission.mavlink.testing.sim_vehicle", reason="needs the mavsdk package")
 
 
 def _items(records: list[dict]) -> list[MissionItem]:

@@ -37,12 +37,20 @@ print("imported", len(sys.argv) - 1)
 
 
 def _modules(package: str, folder: str) -> list[str]:
-    return [f"{package}.{m.name}" for m in pkgutil.iter_modules([str(ROOT / folder)])]
+    """Every module of the package, its subpackages' included (mission/mavlink/, edge/daemon/, ...)."""
+    names = []
+    for m in pkgutil.iter_modules([str(ROOT / folder)]):
+        names.append(f"{package}.{m.name}")
+        if m.ispkg:
+            names += _modules(f"{package}.{m.name}", f"{folder}/{m.name}")
+    return names
 
 
 def test_edge_and_mission_import_without_torch():
     names = _modules("headland.edge", "edge") + _modules("headland.mission", "mission")
     assert "headland.edge.grid" in names and "headland.edge.metrics" in names
+    assert "headland.edge.daemon.loop" in names and "headland.mission.mavlink.link" in names
+    assert "headland.mission.mavlink.testing.lossy_link" in names
     run = subprocess.run([sys.executable, "-c", PROBE, *names], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     assert f"imported {len(names)}" in run.stdout

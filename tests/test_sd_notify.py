@@ -22,8 +22,8 @@ from test_daemon_harness import (
     write_replay_csv,
 )
 
-from headland.edge.sd_notify import Notifier
-from headland.mission.lossy_link import LOOPBACK, free_udp_port
+from headland.edge.daemon.sd_notify import Notifier
+from headland.mission.mavlink.testing.lossy_link import LOOPBACK, free_udp_port
 
 
 class NotifyListener:

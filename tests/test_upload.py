@@ -16,15 +16,15 @@ from pathlib import Path
 import pytest
 
 from headland.mission.items import Command, Frame, MissionItem, MissionType
-from headland.mission.lossy_link import LOOPBACK, LossyLink, free_udp_port
-from headland.mission.mavlink_cli import add_upload_arguments, run_upload_command
-from headland.mission.mavlink_client import MissionClient
-from headland.mission.mavlink_link import VehicleLink
-from headland.mission.mavlink_upload import upload
-from headland.mission.mavlink_verify import item_difference
+from headland.mission.mavlink.cli import add_upload_arguments, run_upload_command
+from headland.mission.mavlink.client import MissionClient
+from headland.mission.mavlink.link import VehicleLink
+from headland.mission.mavlink.testing.lossy_link import LOOPBACK, LossyLink, free_udp_port
+from headland.mission.mavlink.upload import upload
+from headland.mission.mavlink.verify import item_difference
 
 # MAVSDK (the vehicle peer) is a test dependency: without it these tests skip rather than error.
-sim = pytest.importorskip("headland.mission.mavlink_sim_vehicle", reason="needs the mavsdk package")
+sim = pytest.importorskip("headland.mission.mavlink.testing.sim_vehicle", reason="needs the mavsdk package")
 MavsdkVehicle = sim.MavsdkVehicle
 
 LOSSES = [0.0, 0.1, 0.3]

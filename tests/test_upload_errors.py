@@ -19,11 +19,11 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from headland.mission.items import Command, Frame, MissionItem, MissionType
-from headland.mission.lossy_link import free_udp_port
-from headland.mission.mavlink_client import MissionClient
-from headland.mission.mavlink_link import VehicleLink
-from headland.mission.mavlink_upload import upload
-from headland.mission.mavlink_verify import has_position, item_difference
+from headland.mission.mavlink.client import MissionClient
+from headland.mission.mavlink.link import VehicleLink
+from headland.mission.mavlink.testing.lossy_link import free_udp_port
+from headland.mission.mavlink.upload import upload
+from headland.mission.mavlink.verify import has_position, item_difference
 
 FAST = dict(silence_timeout=0.6, no_space_grace=0.0)  # short timeouts: a failing test fails fast
 

@@ -14,13 +14,13 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from headland.mission.items import Command, Frame, MissionItem, MissionType
-from headland.mission.link_timing import ResendTimer
-from headland.mission.lossy_link import LOOPBACK, LossyLink, free_udp_port
-from headland.mission.mavlink_link import ConnectionStringError, VehicleLink, split_serial_baud
-from headland.mission.mavlink_signing import SigningKeyError, load_signing_key
-from headland.mission.mavlink_upload import upload
-from headland.mission.mavlink_verify import first_difference
-from headland.mission.plan_reader import PlanError, find_plan, read_plan
+from headland.mission.mavlink.link import ConnectionStringError, VehicleLink, split_serial_baud
+from headland.mission.mavlink.plan_reader import PlanError, find_plan, read_plan
+from headland.mission.mavlink.signing import SigningKeyError, load_signing_key
+from headland.mission.mavlink.testing.lossy_link import LOOPBACK, LossyLink, free_udp_port
+from headland.mission.mavlink.timing import ResendTimer
+from headland.mission.mavlink.upload import upload
+from headland.mission.mavlink.verify import first_difference
 
 # -- resend timer ------------------------------------------------------------------------------------
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from headland.mission.mavlink_signing import load_signing_key
-from headland.mission.plan_reader import read_plan
+from headland.mission.mavlink.plan_reader import read_plan
+from headland.mission.mavlink.signing import load_signing_key
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 PROG = "headland upload"
@@ -73,7 +73,7 @@ class _ProgressBars:
 
 def run_upload_command(args: argparse.Namespace) -> int:
     """Handler for ``headland upload``; returns the exit code."""
-    from headland.mission.mavlink_upload import upload
+    from headland.mission.mavlink.upload import upload
 
     try:
         plan = read_plan(args.plan)

@@ -263,8 +263,8 @@ def _folder_problems(folders: Folders) -> list[str]:
 
 
 def _upload_problems(upload: UploadConfig) -> list[str]:
-    from headland.mission.mavlink_link import ConnectionStringError, split_serial_baud
-    from headland.mission.mavlink_signing import SigningKeyError, load_signing_key
+    from headland.mission.mavlink.link import ConnectionStringError, split_serial_baud
+    from headland.mission.mavlink.signing import SigningKeyError, load_signing_key
 
     problems = []
     try:

@@ -23,9 +23,8 @@ import traceback
 from datetime import UTC, datetime
 from pathlib import Path
 
-from headland.edge.daemon_config import ConfigError, DaemonConfig, Folders, UploadConfig, load_config
-from headland.edge.daemon_waypoints import WaypointSource, WaypointsUnavailable
-from headland.edge.inbox import (
+from headland.edge.daemon.config import ConfigError, DaemonConfig, Folders, UploadConfig, load_config
+from headland.edge.daemon.inbox import (
     AttemptLedger,
     Inbox,
     InboxGone,
@@ -34,9 +33,10 @@ from headland.edge.inbox import (
     rename_noreplace,
     write_atomic,
 )
+from headland.edge.daemon.sd_notify import Notifier
+from headland.edge.daemon.waypoints import WaypointSource, WaypointsUnavailable
 from headland.edge.mask_io import MaskError
 from headland.edge.plan import PlanError, plan_mask
-from headland.edge.sd_notify import Notifier
 
 EXIT_OK, EXIT_FATAL, EXIT_CONFIG = 0, 1, 2
 # TEST HOOK: the only way to make the pipeline kill the process on purpose. A real segfault in native
@@ -290,7 +290,7 @@ class Daemon:
 
     def _upload(self, name: str, staged: Path, upload_cfg: UploadConfig) -> JobFailed | None:
         """Upload the staged plan; its report goes into upload.json and report.json."""
-        from headland.edge.daemon_upload import upload_with_retries  # pymavlink only when uploading
+        from headland.edge.daemon.upload import upload_with_retries  # pymavlink only when uploading
 
         report = upload_with_retries(
             upload_cfg, staged, lambda: self.stop_signal is None, self.notify.watchdog, self.log.warning

@@ -10,8 +10,8 @@ from typing import TypeVar
 from pymavlink.dialects.v20 import common as mavlink2
 
 from headland.mission.items import MissionItem, MissionType
-from headland.mission.link_timing import MIN_RESENDS, ResendTimer
-from headland.mission.mavlink_link import VehicleLink
+from headland.mission.mavlink.link import VehicleLink
+from headland.mission.mavlink.timing import MIN_RESENDS, ResendTimer
 
 T = TypeVar("T")
 ACCEPTED = mavlink2.MAV_MISSION_ACCEPTED

@@ -1,7 +1,7 @@
 """Mission, fence and rally transfers with an autopilot over the MAVLink mission protocol.
 
-Upload (mavlink_item_sender): MISSION_COUNT, then the vehicle asks for each item and is answered
-with MISSION_ITEM_INT; MISSION_ACK ends it. Download (mavlink_item_reader): MISSION_REQUEST_LIST ->
+Upload (sender): MISSION_COUNT, then the vehicle asks for each item and is answered
+with MISSION_ITEM_INT; MISSION_ACK ends it. Download (reader): MISSION_REQUEST_LIST ->
 MISSION_COUNT -> MISSION_REQUEST_INT per item -> MISSION_ITEM_INT, and the ground station ends it
 with MISSION_ACK. Clear: MISSION_CLEAR_ALL -> MISSION_ACK. Every wait is bounded: a lost message is
 sent again after the link's resend interval, and a vehicle that says nothing that moves a transfer
@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink2
 
 from headland.mission.items import MissionItem, MissionType
-from headland.mission.link_timing import ResendTimer
-from headland.mission.mavlink_item_reader import ACCEPTED, Requester, TransferFailed, read_items, refusal
-from headland.mission.mavlink_item_sender import ItemSender, UploadRefused, UploadSilent
-from headland.mission.mavlink_link import VehicleLink
-from headland.mission.mavlink_verify import first_difference
+from headland.mission.mavlink.link import VehicleLink
+from headland.mission.mavlink.reader import ACCEPTED, Requester, TransferFailed, read_items, refusal
+from headland.mission.mavlink.sender import ItemSender, UploadRefused, UploadSilent
+from headland.mission.mavlink.timing import ResendTimer
+from headland.mission.mavlink.verify import first_difference
 
 Progress = Callable[[str, int, int], None]
 """progress(stage, done, total), e.g. ("upload mission", 120, 500); for a progress bar."""

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from headland.edge.daemon_config import replay_folder
+from headland.edge.daemon.config import replay_folder
 from headland.edge.inference import WaypointModel
 from headland.edge.labelled import CSV_NAME, read_waypoints
 from headland.edge.plan import Detector, model_detector

@@ -1,4 +1,4 @@
-"""A stand-in vehicle for tests and the bench: MAVSDK's MissionRawServer on a loopback UDP port.
+"""A stand-in vehicle for tests and the bench only: MAVSDK's MissionRawServer on a loopback UDP port.
 
 Needs the ``mavsdk`` package (4.x, the native binding), a test/bench dependency only. MAVSDK answers
 the mission protocol as an autopilot would (upload, download, clear for MISSION, FENCE, RALLY) but
@@ -13,7 +13,7 @@ import threading
 from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk, log_subscribe
 from mavsdk.plugins.mission_raw_server import MissionPlan, MissionRawServer, MissionRawServerResult
 
-from headland.mission.lossy_link import LOOPBACK, free_udp_port
+from headland.mission.mavlink.testing.lossy_link import LOOPBACK, free_udp_port
 
 _quiet = threading.Lock()
 _quiet_done = False

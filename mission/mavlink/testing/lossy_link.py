@@ -1,4 +1,7 @@
-"""A loopback UDP proxy that drops, duplicates and reorders packets, to test uploads on a bad radio link."""
+"""A loopback UDP proxy that drops, duplicates and reorders packets, to test uploads on a bad radio link.
+
+A test tool: used by the tests and the bench only.
+"""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@
     headland daemon --check-config FILE.toml   validate the config and what it points to; exit 0 or 2
     headland status --config FILE.toml         print the running daemon's status.json; 0 running, 1 not
 
-Also runnable without the CLI wiring: ``python -m headland.edge.daemon_cli daemon --config FILE``.
+Also runnable without the CLI wiring: ``python -m headland.edge.daemon.cli daemon --config FILE``.
 Errors are one line each, on stderr.
 """
 
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from headland.edge.daemon_config import ConfigError
+    from headland.edge.daemon.config import ConfigError
 
 # The daemon's modules (OpenCV, onnxruntime, pyproj) are imported by the handlers, not here: building
 # the CLI parser stays fast.
@@ -37,7 +37,7 @@ def add_daemon_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_daemon_command(args: argparse.Namespace) -> int:
     """Handler for ``headland daemon``; returns the exit code."""
-    from headland.edge.daemon_config import ConfigError, check_config, load_config
+    from headland.edge.daemon.config import ConfigError, check_config, load_config
 
     if args.check_config is not None:
         try:
@@ -50,8 +50,8 @@ def run_daemon_command(args: argparse.Namespace) -> int:
         print(f"{config.source}: configuration ok ({where}{upload})")
         return EXIT_OK
 
-    from headland.edge.daemon import Daemon, EventLog
-    from headland.edge.sd_notify import Notifier
+    from headland.edge.daemon.loop import Daemon, EventLog
+    from headland.edge.daemon.sd_notify import Notifier
 
     # journald gets UTF-8; a name that is not (bytes from another machine) is escaped, never fatal.
     sys.stdout.reconfigure(encoding="utf-8", errors="backslashreplace", line_buffering=True)
@@ -75,7 +75,7 @@ def add_status_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_status_command(args: argparse.Namespace) -> int:
     """Handler for ``headland status``; returns 0 when the daemon runs, 1 when it does not, 2 bad config."""
-    from headland.edge.daemon_config import ConfigError, load_config
+    from headland.edge.daemon.config import ConfigError, load_config
 
     try:
         config = load_config(args.config)

@@ -7,8 +7,8 @@ import time
 from dataclasses import dataclass
 
 from headland.mission.items import MissionItem, MissionType
-from headland.mission.mavlink_client import MissionClient, Progress, TransferResult
-from headland.mission.mavlink_link import MAV_COMP_ID_MISSIONPLANNER, LinkError, VehicleLink
+from headland.mission.mavlink.client import MissionClient, Progress, TransferResult
+from headland.mission.mavlink.link import MAV_COMP_ID_MISSIONPLANNER, LinkError, VehicleLink
 
 _INT32 = 2**31 - 1
 

@@ -8,9 +8,9 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import common as mavlink2
 
 from headland.mission.items import MissionItem, MissionType
-from headland.mission.link_timing import MIN_RESENDS, ResendTimer
-from headland.mission.mavlink_link import VehicleLink
-from headland.mission.mavlink_verify import degrees_to_e7
+from headland.mission.mavlink.link import VehicleLink
+from headland.mission.mavlink.timing import MIN_RESENDS, ResendTimer
+from headland.mission.mavlink.verify import degrees_to_e7
 
 ACCEPTED = mavlink2.MAV_MISSION_ACCEPTED
 INVALID_SEQUENCE = mavlink2.MAV_MISSION_INVALID_SEQUENCE

@@ -15,11 +15,11 @@ from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
-from headland.edge.daemon_config import UploadConfig
+from headland.edge.daemon.config import UploadConfig
 from headland.mission.items import MissionItem, MissionType
-from headland.mission.mavlink_signing import load_signing_key
-from headland.mission.mavlink_upload import upload
-from headland.mission.plan_reader import PlanError, read_plan
+from headland.mission.mavlink.plan_reader import PlanError, read_plan
+from headland.mission.mavlink.signing import load_signing_key
+from headland.mission.mavlink.upload import upload
 
 
 def upload_with_retries(
