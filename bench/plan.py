@@ -18,7 +18,7 @@ import numpy as np
 
 from headland.edge.georef import Georef, write_geotiff
 from headland.edge.plan import DEFAULT_MODEL, model_detector, plan_mask
-from headland.mission.lanes import pair_lanes
+from headland.mission.lanes import find_lanes
 from headland.mission.route import plan_route
 from headland.mission.rover import RoverConfig
 from headland.models.fields import FieldConfig, generate_field
@@ -74,7 +74,7 @@ def main() -> None:
         for rows in (10, 50):
             field = field_with_rows(rows)
             m_per_px = SPACING_M / field.spacing
-            pairing = pair_lanes(field.waypoints, field.labels)
+            pairing = find_lanes(field.mask, field.waypoints, field.labels)
             for radius in (1.2, 1.5, 3.0):
                 rover = RoverConfig(turning_radius_m=radius)
                 start = time.perf_counter()

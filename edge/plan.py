@@ -22,8 +22,7 @@ from headland.edge.inference import WaypointModel
 from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_mask
 from headland.edge.scale import prepare
 from headland.mission import files
-from headland.mission.lane_completion import complete_lanes
-from headland.mission.lanes import lanes_between_rows, pair_lanes
+from headland.mission.lanes import find_lanes
 from headland.mission.mission_items import fence_items, mission_items
 from headland.mission.preview import render_preview, write_preview
 from headland.mission.route import Route, plan_route
@@ -107,7 +106,7 @@ def plan_mask(
             "this does not look like a crop-row mask at the trained scale"
         )
     with _stage(timings, "lanes"):
-        pairing = complete_lanes(lanes_between_rows(pair_lanes(xy, labels), mask.rows), mask.rows)
+        pairing = find_lanes(mask.rows, xy, labels)
     if len(pairing.lanes) < 2:
         raise PlanError(
             f"{mask_path}: {len(pairing.lanes)} lane(s) found ({len(xy)} waypoints): "

@@ -1,12 +1,31 @@
-"""Waypoints -> lanes: pair the two headlands' waypoints and order the lanes across the field."""
+"""Rows -> lanes: the free strip between every two neighbouring rows, from headland to headland.
+
+A lane is where two rows run side by side. From every row, rays go square to the row on both
+sides; the first other row a ray meets is the neighbour on that side there. A stretch of a row
+that sees the same neighbour is a lane, seen from both of its rows; its path is the middle between
+the two centrelines, and it ends where the shorter row ends (or the two part). Lanes are then
+ordered across the field by walking from row to neighbouring row, and turned so that neighbours
+start on the same headland. The network's waypoints say which headland is which: each lane end
+takes the label of the waypoint nearest it; ends that no waypoint marks are reported as inferred.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import row_beside, row_heading
+from headland.mission.rows import STEP_PX, Row, find_rows
+
+RAY_STEP_PX = 0.5
+SAMPLE_EVERY = 2  # rays from every second centreline vertex (STEP_PX apart): about 4 px
+REACH_SPACINGS = 6.0  # a neighbour further than this across is another block, not a lane
+MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, not lanes
+HOLE_SAMPLES = 3  # rays in a row that may meet another row inside a lane (a stray piece)
+BLIND_SPACINGS = 4.0  # how long a lane may be wider than the reach and still be the same lane
+MARK_SPACINGS = 1.0  # a waypoint marks a lane end within this many spacings of it
 
 
 @dataclass(frozen=True)
@@ -14,117 +33,282 @@ class Lane:
     """The free strip between two neighbouring rows, from its headland-0 end to its headland-1 end."""
 
     index: int  # position across the field, 0 = one side of the field
-    start_px: np.ndarray  # (2,) x, y: the waypoint of cluster 0
-    end_px: np.ndarray  # (2,) x, y: the waypoint of cluster 1
+    path_px: np.ndarray  # (N, 2) x, y down the middle, from the headland-0 end to the headland-1 end
+    rows: tuple[int, int] = (-1, -1)  # the two rows it lies between
+
+    @property
+    def start_px(self) -> np.ndarray:
+        return self.path_px[0]
+
+    @property
+    def end_px(self) -> np.ndarray:
+        return self.path_px[-1]
 
 
 @dataclass(frozen=True)
 class LanePairing:
     lanes: list[Lane]
-    unpaired_px: np.ndarray  # (M, 2) waypoints left without a partner on the other headland
-    spacing_px: float  # median distance between neighbouring lanes
-    completed: int = 0  # lanes added by complete_lanes: the detector missed them
-    inferred_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # their ends not detected
-    gaps_left: int = 0  # gaps of two or more spacings between lanes that complete_lanes could not fill
+    unpaired_px: np.ndarray  # (M, 2) waypoints that mark no lane end
+    spacing_px: float  # median distance between neighbouring rows
+    completed: int = 0  # lanes with an end that no waypoint marks
+    inferred_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # those ends
+    rows: list[Row] = field(default_factory=list)
 
 
-def pair_lanes(xy: np.ndarray, labels: np.ndarray) -> LanePairing:
-    """Pair each headland-0 waypoint with its headland-1 partner; lanes sorted across the field.
-
-    Both headlands list the lanes in the same order across the field, so the two sides are sorted
-    along the across-field direction and aligned. With a detection missing on one side, an
-    order-keeping alignment skips the waypoint that fits no partner instead of shifting every pair.
-    """
+def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePairing:
+    """Lanes of ``mask`` (bool, True = crop row), their headlands named by the waypoints."""
+    mask = np.asarray(mask, bool)
     xy = np.asarray(xy, float).reshape(-1, 2)
-    a, b = xy[labels == 0], xy[labels == 1]
-    if len(a) == 0 or len(b) == 0:
-        return LanePairing([], xy, float("nan"))
-    along = b.mean(axis=0) - a.mean(axis=0)
-    along /= max(np.linalg.norm(along), 1e-9)
-    across = np.array([-along[1], along[0]])
-    a, b = a[np.argsort(a @ across)], b[np.argsort(b @ across)]
-    pa, pb = a @ across, b @ across
-    spacing = float(np.median(np.diff(np.concatenate([pa, pb])) if len(pa) < 2 else np.diff(pa)))
-    if len(a) == len(b):
-        pairs = [(i, i) for i in range(len(a))]
+    spacing = _spacing(mask)
+    if not np.isfinite(spacing):
+        return LanePairing([], xy, spacing)
+    rows = find_rows(mask, spacing)
+    paths = _lane_paths(rows, mask.shape, spacing)
+    lanes = _ordered(paths)
+    return _named_by_waypoints(lanes, xy, np.asarray(labels), spacing, rows)
+
+
+def _spacing(mask: np.ndarray) -> float:
+    """Median distance between neighbouring rows, from rays square to the rows' pieces."""
+    rows = find_rows(mask, spacing_px=0.0)  # no gap bridged: pieces only
+    if len(rows) < 2:
+        return float("nan")
+    hits = _neighbours(rows, mask.shape, reach_px=0.25 * max(mask.shape), every=4)
+    d = np.concatenate([h[1][(h[0] >= 0) & np.isfinite(h[1])] for side in hits for h in side])
+    return float(np.median(d)) if len(d) else float("nan")
+
+
+def _normals(points: np.ndarray) -> np.ndarray:
+    """Unit normals of a centreline, the tangent taken over four vertices: a row's end vertex is
+    a pixel of the mask and a one-step tangent there can be 45 degrees off."""
+    i = np.arange(len(points))
+    tangent = points[np.minimum(i + 2, len(points) - 1)] - points[np.maximum(i - 2, 0)]
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    return np.stack([-tangent[:, 1], tangent[:, 0]], 1)
+
+
+def _samples(row: Row, every: int) -> np.ndarray:
+    """Indices of the centreline vertices rays leave from: every ``every``-th and the last."""
+    n = len(row.points_px)
+    return np.unique(np.concatenate([np.arange(0, n, every), [n - 1]]))
+
+
+def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVERY):
+    """Per row, per side (+normal, -normal): the neighbour row met by each ray (-1: none), the
+    distance to that row's centreline (inf where the ray has passed that row's end and glances off
+    its tip) and the nearest point of it."""
+    h, w = shape
+    ids = np.zeros((h, w), np.int32)
+    for k, row in enumerate(rows):
+        cv2.polylines(ids, [np.rint(row.points_px).astype(np.int32).reshape(-1, 1, 2)], False, k + 1, 3)
+    trees = [cKDTree(row.points_px) for row in rows]
+    t = np.arange(1.0, reach_px, RAY_STEP_PX)
+    out = []
+    for k, row in enumerate(rows):
+        at = _samples(row, every)
+        origin, normal = row.points_px[at], _normals(row.points_px)[at]
+        sides = []
+        for sign in (1.0, -1.0):
+            ray = np.rint(origin[:, None, :] + sign * t[None, :, None] * normal[:, None, :]).astype(int)
+            inside = (ray[..., 0] >= 0) & (ray[..., 0] < w) & (ray[..., 1] >= 0) & (ray[..., 1] < h)
+            seen = np.zeros(ray.shape[:2], np.int32)
+            seen[inside] = ids[ray[inside][:, 1], ray[inside][:, 0]]
+            other = (seen > 0) & (seen != k + 1)
+            first = np.argmax(other, axis=1)
+            hit = other[np.arange(len(at)), first]
+            neighbour = np.where(hit, seen[np.arange(len(at)), first] - 1, -1)
+            distance = np.full(len(at), np.inf)
+            across = np.zeros((len(at), 2))
+            for j in np.unique(neighbour[neighbour >= 0]):
+                mine = neighbour == j
+                d, nearest = trees[j].query(origin[mine])
+                distance[mine] = np.where(_beyond_ends(rows[j], origin[mine]), np.inf, d)
+                across[mine] = rows[j].points_px[nearest]
+            sides.append((neighbour, distance, across))
+        out.append(sides)
+    return out
+
+
+def _beyond_ends(row: Row, points: np.ndarray) -> np.ndarray:
+    """Which points lie beyond either end of ``row``: past the line square to the row there."""
+    line = row.points_px
+    back = min(3, len(line) - 1)
+    out = np.zeros(len(points), bool)
+    for end, inner in ((line[0], line[back]), (line[-1], line[-1 - back])):
+        outward = (end - inner) / max(float(np.linalg.norm(end - inner)), 1e-9)
+        out |= (points - end) @ outward > 0
+    return out
+
+
+def _runs(neighbour: np.ndarray, blind: int) -> list[tuple[int, int, int]]:
+    """(neighbour, first, last) sample index of each stretch seeing one neighbour. Closed over:
+    up to HOLE_SAMPLES rays that meet another row, up to ``blind`` rays that meet none (a lane
+    wider than the reach there)."""
+    runs: list[list[int]] = []
+    for i, j in enumerate(neighbour):
+        if j < 0:
+            continue
+        if runs and runs[-1][0] == j:
+            between = neighbour[runs[-1][2] + 1 : i]
+            if np.count_nonzero(between >= 0) <= HOLE_SAMPLES and len(between) <= blind:
+                runs[-1][2] = i
+                continue
+        runs.append([int(j), i, i])
+    return [tuple(r) for r in runs]
+
+
+def _lane_paths(rows: list[Row], shape, spacing: float) -> list[tuple[tuple[int, int], np.ndarray]]:
+    """((row a, row b), middle path) of every lane, seen from both of its rows."""
+    hits = _neighbours(rows, shape, REACH_SPACINGS * spacing)
+    blind = int(np.ceil(BLIND_SPACINGS * spacing / (SAMPLE_EVERY * STEP_PX)))
+    seen: dict[tuple[int, int], list[np.ndarray]] = {}
+    for k, row in enumerate(rows):
+        at = _samples(row, SAMPLE_EVERY)
+        for neighbour, distance, across in hits[k]:
+            runs = _runs(neighbour, blind)
+            for i, (j, first, last) in enumerate(runs):
+                idx = np.arange(first, last + 1)
+                idx = idx[(neighbour[idx] == j) & np.isfinite(distance[idx])]
+                if len(idx) < 2 or _continues_past_rows(runs, i, distance):
+                    continue
+                middle = (row.points_px[at[idx]] + across[idx]) / 2
+                if _length(middle) >= MIN_LANE_SPACINGS * spacing:
+                    seen.setdefault((min(k, j), max(k, j)), []).append(
+                        np.concatenate([middle, distance[idx, None]], axis=1)
+                    )
+    lanes = []
+    for pair, views in seen.items():
+        views.sort(key=_length, reverse=True)
+        main = views[0]
+        # The other row's view of the same stretch: it reaches the shorter row's end exactly.
+        others = [v for v in views[1:] if _overlaps(main, v, spacing)]
+        if not others:
+            continue  # seen from one row only: a ray glancing off a row end
+        lanes.append((pair, _merge(main, others)))
+    return [(pair, path[:, :2]) for pair, path in lanes]
+
+
+def _continues_past_rows(runs, i: int, distance: np.ndarray) -> bool:
+    """Whether stretch ``i`` of a row's view begins or ends where a nearer row takes over: the
+    strip beyond the end of rows that stood between (a notch, a staggered headland) is headland,
+    not a lane of its own. A lane ends where its shorter row ends and the ray then meets nothing
+    nearer."""
+    j, first, last = runs[i]
+    here = distance[first : last + 1]
+    here = here[np.isfinite(here)]
+    if not len(here):
+        return False
+    for k in (i - 1, i + 1):
+        if not 0 <= k < len(runs) or runs[k][0] == j:
+            continue
+        _, b_first, b_last = runs[k]
+        if (first - b_last if k < i else b_first - last) > HOLE_SAMPLES + 1:
+            continue
+        theirs = distance[b_first : b_last + 1]
+        theirs = theirs[np.isfinite(theirs)]
+        if not len(theirs):
+            continue
+        near, mine = (theirs[-1], here[0]) if k < i else (theirs[0], here[-1])
+        if near < 0.75 * mine:
+            return True
+    return False
+
+
+def _length(points: np.ndarray) -> float:
+    xy = points[:, :2]
+    return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))) if len(xy) > 1 else 0.0
+
+
+def _width(path: np.ndarray) -> float:
+    """Median distance between the two rows of a lane (the third column of its middles)."""
+    return float(np.median(path[:, 2]))
+
+
+def _overlaps(main: np.ndarray, other: np.ndarray, spacing: float) -> bool:
+    return bool(np.median(cKDTree(main[:, :2]).query(other[:, :2])[0]) < spacing / 2)
+
+
+def _merge(main: np.ndarray, others: list[np.ndarray]) -> np.ndarray:
+    """The middles seen from both rows (x, y, width), ordered along ``main``."""
+    points = np.concatenate([main, *others])
+    line = main[:, :2]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    tangent = np.gradient(line, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    near = cKDTree(line).query(points[:, :2])[1]
+    along = s[near] + np.sum((points[:, :2] - line[near]) * tangent[near], axis=1)
+    ordered = points[np.argsort(along, kind="stable")]
+    return ordered
+
+
+def _ordered(paths: list[tuple[tuple[int, int], np.ndarray]]) -> list[Lane]:
+    """Lanes numbered across the field, neighbours turned to start on the same headland.
+
+    Rows and lanes form a graph (a lane joins its two rows); walking it depth first from an
+    outermost row lists the rows across the field, block after block."""
+    if not paths:
+        return []
+    graph: dict[int, list[int]] = {}
+    for (a, b), _ in paths:
+        graph.setdefault(a, []).append(b)
+        graph.setdefault(b, []).append(a)
+    position: dict[int, int] = {}
+    for start in sorted(graph, key=lambda r: (len(graph[r]), r)):
+        if start in position:
+            continue
+        stack = [start]
+        while stack:
+            r = stack.pop()
+            if r in position:
+                continue
+            position[r] = len(position)
+            stack += sorted((n for n in graph[r] if n not in position), reverse=True)
+    paths = sorted(
+        paths,
+        key=lambda p: (min(position[p[0][0]], position[p[0][1]]), max(position[p[0][0]], position[p[0][1]])),
+    )
+    lanes, previous = [], None
+    for k, (pair, path) in enumerate(paths):
+        if previous is not None:
+            same = np.linalg.norm(path[0] - previous[0]) + np.linalg.norm(path[-1] - previous[-1])
+            flipped = np.linalg.norm(path[0] - previous[-1]) + np.linalg.norm(path[-1] - previous[0])
+            if flipped < same:
+                path = path[::-1]
+        lanes.append(Lane(k, path, pair))
+        previous = path
+    return lanes
+
+
+def _named_by_waypoints(lanes: list[Lane], xy, labels, spacing: float, rows: list[Row]) -> LanePairing:
+    """Lanes turned so that their first end is on headland 0, by the waypoints' votes."""
+    radius = MARK_SPACINGS * spacing
+    ends = np.array([[lane.start_px, lane.end_px] for lane in lanes]).reshape(-1, 2)
+    marked = np.zeros(len(ends), bool)
+    votes = 0
+    unpaired = []
+    if len(ends) and len(xy):
+        d, nearest = cKDTree(ends).query(xy)
+        for p, label, di, e in zip(xy, labels, d, nearest, strict=True):
+            if di > radius:
+                unpaired.append(p)
+                continue
+            marked[e] = True
+            votes += 1 if (e % 2) == int(label) else -1  # start ends (even) should be label 0
     else:
-        pairs = _align(pa, pb, gap=spacing / 2)
-        pairs = _align(pa, pb, gap=spacing / 2, shift=_shift_model(pa, pb, pairs))
-    lanes = [Lane(k, a[i], b[j]) for k, (i, j) in enumerate(pairs)]
-    used_a, used_b = {i for i, _ in pairs}, {j for _, j in pairs}
-    unpaired = np.array(
-        [p for i, p in enumerate(a) if i not in used_a] + [p for j, p in enumerate(b) if j not in used_b]
-    ).reshape(-1, 2)
-    return LanePairing(lanes, unpaired, abs(spacing))
-
-
-def _shift_model(pa: np.ndarray, pb: np.ndarray, pairs: list[tuple[int, int]]):
-    """Across-field offset of the headland-1 end against the headland-0 end, linear across the field."""
-    if len(pairs) < 2:
-        return None
-    x = np.array([pa[i] for i, _ in pairs])
-    d = np.array([pb[j] - pa[i] for i, j in pairs])
-    return np.polyfit(x, d, 1)
-
-
-def _align(pa: np.ndarray, pb: np.ndarray, gap: float, shift=None) -> list[tuple[int, int]]:
-    """Order-keeping alignment of two sorted sides (edit distance with a gap cost)."""
-    if shift is None:
-        shift = (0.0, np.median(pb) - np.median(pa))
-    expected = np.polyval(shift, pa)
-    cost = np.abs(pb[None, :] - pa[:, None] - expected[:, None])
-    n, m = cost.shape
-    best = np.full((n + 1, m + 1), np.inf)
-    best[0, :] = np.arange(m + 1) * gap
-    best[:, 0] = np.arange(n + 1) * gap
-    for i in range(1, n + 1):
-        for j in range(1, m + 1):
-            best[i, j] = min(
-                best[i - 1, j - 1] + cost[i - 1, j - 1], best[i - 1, j] + gap, best[i, j - 1] + gap
-            )
-    pairs, i, j = [], n, m
-    while i > 0 and j > 0:
-        if np.isclose(best[i, j], best[i - 1, j - 1] + cost[i - 1, j - 1]):
-            pairs.append((i - 1, j - 1))
-            i, j = i - 1, j - 1
-        elif np.isclose(best[i, j], best[i - 1, j] + gap):
-            i -= 1
-        else:
-            j -= 1
-    return pairs[::-1]
-
-
-def lanes_between_rows(pairing: LanePairing, rows: np.ndarray) -> LanePairing:
-    """Keep the lanes that have a crop row on both sides; the others' ends become unpaired.
-
-    A detection beside the last row, or around a lone row, pairs up like a lane but has no second
-    row to drive along.
-    """
-    kept, dropped = [], []
-    for lane in pairing.lanes:
-        both = _has_rows_both_sides(rows, lane.start_px, lane.end_px, pairing.spacing_px)
-        (kept if both else dropped).append(lane)
-    lanes = [Lane(k, lane.start_px, lane.end_px) for k, lane in enumerate(kept)]
-    loose = [p for lane in dropped for p in (lane.start_px, lane.end_px)]
-    unpaired = np.concatenate([pairing.unpaired_px, np.array(loose).reshape(-1, 2)])
-    return LanePairing(lanes, unpaired, pairing.spacing_px)
-
-
-def _has_rows_both_sides(rows: np.ndarray, start: np.ndarray, end: np.ndarray, spacing_px: float) -> bool:
-    """Rows within 1.5 spacings on both sides, in two of three looks across the rows: a spacing
-    inside each end, where both rows still run, and at the middle of the line between the ends
-    (a gap in one row spoils one look only). Each look goes square to the rows there, which a
-    bent lane's ends are not to the line between them."""
-    length = float(np.linalg.norm(end - start))
-    along = (end - start) / max(length, 1e-9)
-    inset = min(spacing_px, length / 2)
-    reach = 1.5 * spacing_px
-    both = 0
-    for p in (start + inset * along, (start + end) / 2, end - inset * along):
-        heading = row_heading(rows, p, 2 * spacing_px, along)
-        normal = np.array([-heading[1], heading[0]])
-        both += row_beside(rows, p, normal, reach) and row_beside(rows, p, -normal, reach)
-    return both >= 2
+        unpaired = list(xy)
+    if votes < 0:
+        lanes = [Lane(lane.index, lane.path_px[::-1], lane.rows) for lane in lanes]
+        marked = marked.reshape(-1, 2)[:, ::-1].reshape(-1)
+        ends = ends.reshape(-1, 2, 2)[:, ::-1].reshape(-1, 2)
+    lonely = ~marked.reshape(-1, 2)
+    return LanePairing(
+        lanes,
+        np.array(unpaired).reshape(-1, 2),
+        spacing,
+        int(np.count_nonzero(lonely.any(axis=1))),
+        ends[~marked].reshape(-1, 2),
+        rows,
+    )
 
 
 def lanes_to_skip(spacing_m: float, turning_radius_m: float) -> int:

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from headland.mission.dubins import dubins_paths
-from headland.mission.lane_path import LaneMiddles, end_direction, headland_point, simplify, smooth
+from headland.mission.lane_path import end_direction, row_beside, simplify, smooth
 from headland.mission.lanes import LanePairing, lane_order, lanes_to_skip
 from headland.mission.rover import RoverConfig
 
@@ -89,6 +89,45 @@ class _Field:
         offset = self.row_xy @ across
         between = (offset > lo + 1.0) & (offset < hi - 1.0)
         return float(np.max(self.row_xy[between] @ outward)) if between.any() else -math.inf
+
+    def clearance(self, points_px: np.ndarray) -> np.ndarray:
+        """Distance (px) from each point to the nearest row pixel."""
+        xy = np.rint(np.asarray(points_px, float) + self.pad).astype(int)
+        xy = np.clip(xy, 0, np.array(self.row_distance.shape[::-1]) - 1)
+        return self.row_distance[xy[:, 1], xy[:, 0]]
+
+    def drive_out(self, start, heading, spacing_px, extra_px, max_px, radius_px):
+        """The way from a lane end out of the rows, and the heading there.
+
+        A lane that ends at the shorter of its rows, deep in a ragged or curved headland, opens
+        into the wider strip between the rows around it; straight on would cut into one of them.
+        The rover drives on in steps, each turning no more than its turning radius allows, the way
+        that keeps most room from the rows a half spacing ahead, until no row is within a spacing
+        on either side; then ``extra_px`` further, straight. Where straight on keeps the rover
+        near the middle, it goes straight on."""
+        step = 2.0
+        turn = min(step / max(radius_px, 1e-9), np.radians(20))
+        fan = np.linspace(-turn, turn, 5)
+        p, h = np.asarray(start, float), _unit(np.asarray(heading, float))
+        points, travelled = [p], 0.0
+        while travelled < max_px:
+            normal = np.array([-h[1], h[0]])
+            if not row_beside(self.rows, p, normal, spacing_px) and not row_beside(
+                self.rows, p, -normal, spacing_px
+            ):
+                break
+            c, s_ = np.cos(fan), np.sin(fan)
+            options = np.stack([c * h[0] - s_ * h[1], s_ * h[0] + c * h[1]], 1)
+            room = self.clearance(p + 0.5 * spacing_px * options)
+            straight = len(fan) // 2
+            # Straight on while that keeps the rover near the middle; else the roomiest way.
+            keep = room[straight] >= min(room.max(), 0.4 * spacing_px)
+            best = options[straight if keep else int(np.argmax(room))]
+            p, h = p + step * best, best
+            points.append(p)
+            travelled += step
+        points.append(p + extra_px * h)
+        return np.array(points), h
 
     def _too_close(self, points_px: np.ndarray) -> np.ndarray:
         """Canvas (x, y) of the samples, every half pixel, closer to a row than half the rover width."""
@@ -187,11 +226,11 @@ def plan_route(
     fence = field_fence(rows, margin_px, tolerance_px=max(0.25 * px, 1.0))
     extra_px = 0.5 * px  # past the last row end, so the turn starts with the whole rover out
 
-    ends = []
+    traces = []
     for k, index in enumerate(order):
-        lane = pairing.lanes[index]
-        ends.append((lane.start_px, lane.end_px) if (side + k) % 2 == 0 else (lane.end_px, lane.start_px))
-    traces = LaneMiddles(rows, spacing_px).paths(ends)
+        path = pairing.lanes[index].path_px
+        traces.append(path if (side + k) % 2 == 0 else path[::-1])
+    ends = [(trace[0], trace[-1]) for trace in traces]
 
     # Per lane, in driving order: the lane path and where the rover leaves / rejoins the headland.
     lanes = []
@@ -199,34 +238,45 @@ def plan_route(
         traced = smooth(trace, spacing_px)
         inward = end_direction(traced, True, spacing_px)
         outward = end_direction(traced, False, spacing_px)
-        lead_in = headland_point(rows, entry, -inward, spacing_px, extra_px, reach_px)
-        lead_out = headland_point(rows, exit_, outward, spacing_px, extra_px, reach_px)
+        way_in, heading_in = grid.drive_out(entry, -inward, spacing_px, extra_px, reach_px, radius_px)
+        way_out, heading_out = grid.drive_out(exit_, outward, spacing_px, extra_px, reach_px, radius_px)
         lanes.append(
-            (index, simplify(traced, rover.path_tolerance_m * px), inward, outward, lead_in, lead_out)
+            (
+                index,
+                simplify(traced, rover.path_tolerance_m * px),
+                -heading_in,
+                heading_out,
+                simplify(way_in[::-1], rover.path_tolerance_m * px),
+                simplify(way_out, rover.path_tolerance_m * px),
+            )
         )
 
     legs: list[Leg] = []
     turn_failures = []
     exit_leg = None
-    for k, (index, path, inward, _, lead_in, lead_out) in enumerate(lanes):
-        entry_point = lead_in
+    for k, (index, path, inward, _, way_in, way_out) in enumerate(lanes):
+        entry_points = way_in
         if k > 0:
-            _, _, _, prev_outward, _, prev_lead_out = lanes[k - 1]
+            _, _, _, prev_outward, _, prev_way_out = lanes[k - 1]
             turn, out_point, entry_point, ok = _turn(
-                (prev_lead_out, prev_outward),
-                (lead_in, inward),
+                (prev_way_out[-1], prev_outward),
+                (way_in[0], inward),
                 radius_px,
                 rover.turn_step_m * px,
                 grid,
                 fence,
             )
-            exit_leg.points_px[-1] = out_point
+            # The turn may start further out than the way out of the lane: straight on to it.
+            if np.linalg.norm(out_point - exit_leg.points_px[-1]) > 1e-9:
+                exit_leg.points_px = np.concatenate([exit_leg.points_px, [out_point]])
+            if np.linalg.norm(entry_point - way_in[0]) > 1e-9:
+                entry_points = np.concatenate([[entry_point], way_in])
             legs.append(Leg("turn", turn))
             if not ok:
                 turn_failures.append(index)
-        legs.append(Leg("entry", np.stack([entry_point, path[0]]), index))
+        legs.append(Leg("entry", entry_points, index))
         legs.append(Leg("lane", path, index))
-        exit_leg = Leg("exit", np.stack([path[-1], lead_out]), index)
+        exit_leg = Leg("exit", way_out, index)
         legs.append(exit_leg)
 
     route = Route(legs, order, jump, fence, m_per_px)
@@ -288,10 +338,9 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
     checks = {
         "lanes_covered_once": Check(covered, f"{len(set(driven))} of {n} lanes driven, {len(driven)} passes"),
         "no_lane_missed": Check(
-            pairing.gaps_left == 0,
-            f"{pairing.gaps_left} gap(s) of two spacings or more between lanes left without a lane; "
-            f"{pairing.completed} lane(s) completed from their neighbours; "
-            f"{len(pairing.unpaired_px)} detection(s) fit no lane",
+            len(pairing.unpaired_px) == 0,
+            f"{len(pairing.unpaired_px)} waypoint(s) mark no lane end of the mask; "
+            f"{pairing.completed} lane(s) with an end no waypoint marks",
         ),
     }
     crossing = [(i, leg.kind, grid.crossings(leg.points_px)) for i, leg in enumerate(route.legs)]

@@ -1,0 +1,88 @@
+"""Is a planned route right? Its lane legs against the labelled lanes of a field, and its legs
+against the row pixels of the mask.
+
+A labelled lane is a consecutive pair of rows of ``waypoints.csv`` (class 0 end, class 1 end).
+The route is right when every labelled lane is driven by exactly one lane leg whose two ends lie
+within max(8 px, half the row spacing) of the lane's two labelled ends, no lane leg matches no
+labelled lane (an invented lane), and no leg runs 1.5 px or more over row pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MIN_TOLERANCE_PX = 8.0
+OVER_ROW_PX = 1.5
+STEP_PX = 0.25
+
+
+@dataclass(frozen=True)
+class RouteScore:
+    labelled: int  # labelled lanes
+    driven: int  # labelled lanes driven by exactly one matching lane leg
+    invented: int  # lane legs that match no labelled lane
+    over_row: int  # legs (any kind) that run OVER_ROW_PX or more over row pixels
+
+    @property
+    def right(self) -> bool:
+        return self.driven == self.labelled and self.invented == 0 and self.over_row == 0
+
+
+def labelled_lanes(xy: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(L, 2, 2) lanes of a field's labelled rows, taken two by two in file order."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    if len(xy) % 2:
+        raise ValueError(f"{len(xy)} labelled waypoints: lanes come in pairs")
+    return xy.reshape(-1, 2, 2)
+
+
+def tolerance_px(lanes: np.ndarray) -> float:
+    """max(8 px, half the row spacing), the spacing being the median distance between the labelled
+    headland-0 ends of neighbouring lanes (nearest neighbour, so file order does not matter)."""
+    if len(lanes) < 2:
+        return MIN_TOLERANCE_PX
+    starts = lanes[:, 0]
+    d = np.linalg.norm(starts[:, None] - starts[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    return max(MIN_TOLERANCE_PX, float(np.median(d.min(axis=1))) / 2)
+
+
+def px_over_rows(rows: np.ndarray, points_px: np.ndarray) -> float:
+    """Length (px) of the polyline that lies over row pixels, sampled every STEP_PX."""
+    points = np.asarray(points_px, float)
+    if len(points) < 2:
+        return 0.0
+    pieces = [
+        np.linspace(a, b, max(int(np.ceil(np.linalg.norm(b - a) / STEP_PX)), 1), endpoint=False)
+        for a, b in zip(points[:-1], points[1:], strict=True)
+    ]
+    samples = np.rint(np.concatenate(pieces)).astype(int)
+    h, w = rows.shape
+    inside = (samples[:, 0] >= 0) & (samples[:, 0] < w) & (samples[:, 1] >= 0) & (samples[:, 1] < h)
+    return float(np.count_nonzero(rows[samples[inside, 1], samples[inside, 0]])) * STEP_PX
+
+
+def score_route(legs, rows: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> RouteScore:
+    """Score ``legs`` (objects with ``kind`` and ``points_px``) against a field's labelled lanes."""
+    lanes = labelled_lanes(xy, labels)
+    tol = tolerance_px(lanes)
+    matches = np.zeros(len(lanes), int)
+    invented = 0
+    for leg in legs:
+        if leg.kind != "lane":
+            continue
+        a, b = leg.points_px[0], leg.points_px[-1]
+        forward = np.maximum(np.linalg.norm(lanes[:, 0] - a, axis=1), np.linalg.norm(lanes[:, 1] - b, axis=1))
+        backward = np.maximum(
+            np.linalg.norm(lanes[:, 0] - b, axis=1), np.linalg.norm(lanes[:, 1] - a, axis=1)
+        )
+        distance = np.minimum(forward, backward)
+        nearest = int(np.argmin(distance)) if len(distance) else -1
+        if nearest >= 0 and distance[nearest] <= tol:
+            matches[nearest] += 1
+        else:
+            invented += 1
+    over = sum(px_over_rows(rows, leg.points_px) >= OVER_ROW_PX for leg in legs)
+    return RouteScore(len(lanes), int(np.sum(matches == 1)), invented, int(over))

@@ -1,0 +1,255 @@
+"""Crop rows as curves: the centreline of every row of a mask, gaps along the row bridged.
+
+A row drawn in a mask is a band a few pixels wide. Its skeleton, split where branches meet, gives
+row pieces as ordered pixel chains; pieces are then joined end to end where one continues the
+other along the row direction (a missing vine, a break in the drawing, two rows touching at a
+point), so that a gap in a row does not open a lane into the next one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
+
+STEP_PX = 2.0  # spacing of the centreline vertices
+MIN_PIECE_PX = 4.0  # skeleton branches shorter than this are spurs of a blobby row end
+TANGENT_PX = 10.0  # how far back from a piece end its direction is measured
+MAX_GAP_SPACINGS = 2.5  # longest gap along a row that is still the same row
+MAX_OFFSET_SPACINGS = 0.3  # how far across the row direction the far side of a gap may lie
+JUNCTION_PX = 4.0  # gaps this short are junctions split apart: only the directions must agree
+
+
+@dataclass(frozen=True)
+class Row:
+    """One crop row: its centreline from one end to the other, vertices about STEP_PX apart."""
+
+    points_px: np.ndarray  # (N, 2) x, y
+
+    @property
+    def length_px(self) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(self.points_px, axis=0), axis=1)))
+
+
+def thin(image: np.ndarray) -> np.ndarray:
+    """One-pixel-wide skeleton of a bool image (Zhang-Suen thinning, vectorised)."""
+    img = np.pad(image.astype(np.uint8), 1)
+    while True:
+        changed = False
+        for first in (True, False):
+            n = _ring(img)
+            count = sum(x.astype(np.int8) for x in n)
+            p2, p4, p6, p8 = n[0], n[2], n[4], n[6]
+            if first:
+                side = ((p2 & p4 & p6) == 0) & ((p4 & p6 & p8) == 0)
+            else:
+                side = ((p2 & p4 & p8) == 0) & ((p2 & p6 & p8) == 0)
+            kill = (img[1:-1, 1:-1] == 1) & (count >= 2) & (count <= 6) & (_crossings(n) == 1) & side
+            if kill.any():
+                img[1:-1, 1:-1][kill] = 0
+                changed = True
+        if not changed:
+            return img[1:-1, 1:-1].astype(bool)
+
+
+def _ring(p: np.ndarray) -> list[np.ndarray]:
+    """The eight neighbours of every inner pixel of a padded image, clockwise from north."""
+    return [
+        p[:-2, 1:-1],
+        p[:-2, 2:],
+        p[1:-1, 2:],
+        p[2:, 2:],
+        p[2:, 1:-1],
+        p[2:, :-2],
+        p[1:-1, :-2],
+        p[:-2, :-2],
+    ]
+
+
+def _crossings(n: list[np.ndarray]) -> np.ndarray:
+    """0 -> 1 transitions around the ring: 1 at a line end, 2 along a line, 3 or more at a junction
+    (a staircase of diagonal steps counts 2, where a plain neighbour count says 3)."""
+    ring = n + [n[0]]
+    return sum(((ring[i] == 0) & (ring[i + 1] == 1)).astype(np.int8) for i in range(8))
+
+
+def find_rows(mask: np.ndarray, spacing_px: float) -> list[Row]:
+    """The rows of ``mask`` (bool, True = crop row) as centrelines, longest first.
+
+    ``spacing_px`` (the distance between neighbouring rows) sets how long a gap along a row may be
+    and how far across the row its far side may lie."""
+    pieces = _pieces(np.asarray(mask, bool))
+    chains = _bridge(pieces, spacing_px)
+    width = float(np.count_nonzero(mask)) / max(sum(len(p) for p in pieces), 1)
+    rows = [Row(_resample(_lengthened(np.concatenate(chain), width / 2), STEP_PX)) for chain in chains]
+    return sorted((r for r in rows if len(r.points_px) >= 2), key=lambda r: -r.length_px)
+
+
+def _pieces(mask: np.ndarray) -> list[np.ndarray]:
+    """Skeleton branches as ordered (N, 2) x, y pixel chains; junctions cut out."""
+    skeleton = thin(mask)
+    padded = np.pad(skeleton.astype(np.uint8), 1)
+    junction = skeleton & (_crossings(_ring(padded)) >= 3)
+    if junction.any():
+        skeleton &= ~cv2.dilate(junction.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    ys, xs = np.nonzero(skeleton)
+    if len(xs) == 0:
+        return []
+    index = np.full(skeleton.shape, -1, np.int64)
+    index[ys, xs] = np.arange(len(xs))
+    src, dst, weight = [], [], []
+    h, w = skeleton.shape
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        ny, nx = ys + dy, xs + dx
+        ok = (ny >= 0) & (ny < h) & (nx >= 0) & (nx < w)
+        j = np.full(len(xs), -1)
+        j[ok] = index[ny[ok], nx[ok]]
+        i = np.flatnonzero(j >= 0)
+        src.append(i)
+        dst.append(j[i])
+        weight.append(np.full(len(i), np.hypot(dx, dy)))
+    src, dst, weight = np.concatenate(src), np.concatenate(dst), np.concatenate(weight)
+    n = len(xs)
+    graph = coo_matrix((weight, (src, dst)), shape=(n, n)).tocsr()
+    count, label = connected_components(graph, directed=False)
+    degree = np.bincount(src, minlength=n) + np.bincount(dst, minlength=n)
+    # Nodes of one branch made contiguous, so that each branch's graph is a cheap slice.
+    order = np.argsort(label, kind="stable")
+    bounds = np.searchsorted(label[order], np.arange(count + 1))
+    graph = graph[order][:, order]
+    points = np.stack([xs, ys], 1).astype(float)[order]
+    degree = degree[order]
+    pieces = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        if b - a < MIN_PIECE_PX:
+            continue
+        sub = graph[a:b, a:b]
+        end = int(np.argmin(degree[a:b]))
+        # Two sweeps: the far end of the branch from any end, then everything by distance from it.
+        far = int(np.argmax(_finite(dijkstra(sub, directed=False, indices=end))))
+        distance = _finite(dijkstra(sub, directed=False, indices=far))
+        if distance.max() < MIN_PIECE_PX:
+            continue
+        pieces.append(points[a:b][np.argsort(distance, kind="stable")])
+    return pieces
+
+
+def _finite(d: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(d), d, -1.0)
+
+
+def _end_pose(chain: np.ndarray, at_start: bool) -> tuple[np.ndarray, np.ndarray]:
+    """A chain end and the unit direction pointing out of the chain there."""
+    pts = chain if at_start else chain[::-1]
+    along = np.linalg.norm(pts - pts[0], axis=1)
+    inner = pts[int(np.argmax(along >= min(TANGENT_PX, along.max())))]
+    out = pts[0] - inner
+    return pts[0], out / max(float(np.linalg.norm(out)), 1e-9)
+
+
+def _bridge(pieces: list[np.ndarray], spacing_px: float) -> list[list[np.ndarray]]:
+    """Join pieces end to end where one continues the other; chains of oriented pieces."""
+    ends = []  # (piece, at_start, point, outward)
+    for i, piece in enumerate(pieces):
+        for at_start in (True, False):
+            ends.append((i, at_start, *_end_pose(piece, at_start)))
+    if not ends:
+        return []
+    xy = np.array([e[2] for e in ends])
+    max_gap = MAX_GAP_SPACINGS * spacing_px
+    links = []
+    for a, b in cKDTree(xy).query_pairs(max_gap):
+        pa, _, ea, ta = ends[a]
+        pb, _, eb, tb = ends[b]
+        if pa == pb:
+            continue
+        gap = eb - ea
+        d = float(np.linalg.norm(gap))
+        facing = float(-(ta @ tb))  # 1: the two pieces continue one another
+        if d <= JUNCTION_PX:
+            if facing > np.cos(np.radians(45)):
+                links.append((d, a, b))
+            continue
+        g = gap / d
+        offset = abs(float(ta[0] * gap[1] - ta[1] * gap[0]))
+        if (
+            ta @ g > np.cos(np.radians(30))
+            and -(tb @ g) > np.cos(np.radians(30))
+            and offset <= MAX_OFFSET_SPACINGS * spacing_px
+        ):
+            links.append((d * (2 - facing), a, b))
+    partner: dict[int, int] = {}
+    group = list(range(len(pieces)))
+
+    def root(i: int) -> int:
+        while group[i] != i:
+            group[i] = group[group[i]]
+            i = group[i]
+        return i
+
+    for _, a, b in sorted(links):
+        if a in partner or b in partner:
+            continue
+        ra, rb = root(ends[a][0]), root(ends[b][0])
+        if ra == rb:  # would close a loop
+            continue
+        partner[a], partner[b] = b, a
+        group[ra] = rb
+    chains, seen = [], set()
+    for i in range(len(pieces)):
+        if i in seen:
+            continue
+        # Walk to one end of this chain, then along it.
+        start_piece, start_end = i, 2 * i
+        visited = {i}
+        while start_end in partner:
+            other = partner[start_end]
+            piece = ends[other][0]
+            if piece in visited:
+                break
+            visited.add(piece)
+            start_piece = piece
+            start_end = 2 * piece + (1 if ends[other][1] else 0)  # the far end of that piece
+        chain, piece, entry = [], start_piece, start_end
+        while True:
+            seen.add(piece)
+            forward = ends[entry][1]  # entered at the piece's first point: keep its order
+            chain.append(pieces[piece] if forward else pieces[piece][::-1])
+            exit_end = 2 * piece + (1 if forward else 0)
+            if exit_end not in partner:
+                break
+            other = partner[exit_end]
+            piece, entry = ends[other][0], other
+            if piece in seen:
+                break
+        chains.append(chain)
+    return chains
+
+
+def _lengthened(chain: np.ndarray, by_px: float) -> np.ndarray:
+    """The chain drawn on by ``by_px`` at both ends: thinning stops half a row width short of
+    the end of a drawn row."""
+    if len(chain) < 2:
+        return chain
+    ends = []
+    for at_start in (True, False):
+        end, outward = _end_pose(chain, at_start)
+        ends.append(end + by_px * outward)
+    return np.concatenate([[ends[0]], chain, [ends[1]]])
+
+
+def _resample(points: np.ndarray, step_px: float) -> np.ndarray:
+    """Vertices every ``step_px`` along a pixel chain, smoothed over the pixel staircase."""
+    if len(points) < 3:
+        return points
+    k = 5
+    padded = np.concatenate([np.repeat(points[:1], k // 2, 0), points, np.repeat(points[-1:], k // 2, 0)])
+    smooth = np.stack([np.convolve(padded[:, d], np.ones(k) / k, mode="valid") for d in (0, 1)], 1)
+    smooth[0], smooth[-1] = points[0], points[-1]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(smooth, axis=0), axis=1))])
+    at = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step_px)) + 1, 2))
+    return np.stack([np.interp(at, s, smooth[:, d]) for d in (0, 1)], 1)
