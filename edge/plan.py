@@ -112,6 +112,12 @@ def plan_mask(
             f"{mask_path}: {len(pairing.lanes)} lane(s) found ({len(xy)} waypoints): "
             "a field needs at least three rows to plan"
         )
+    if len(pairing.inferred_px) == 2 * len(pairing.lanes):
+        # The mask has lanes, but the network sees none of their ends: not the field it knows.
+        raise PlanError(
+            f"{mask_path}: {len(pairing.lanes)} lane(s) found in the mask, but none of the "
+            f"{len(xy)} waypoints marks a lane end: wrong model, or not a crop-row mask at its scale"
+        )
     with _stage(timings, "route"):
         route = plan_route(mask.rows, pairing, m_per_px, rover)
 
@@ -147,6 +153,10 @@ def plan_mask(
             "turn_overhead": round(route.length_m() / max(route.length_m(("lane",)), 1e-9) - 1, 4),
             "lane_jump": route.lane_jump,
             "lane_order": route.order,
+        },
+        "clearance_cm": {
+            "lanes": {str(k): round(v * 100, 1) for k, v in sorted(route.lane_clearance_m.items())},
+            "turns": [round(v * 100, 1) for v in route.turn_clearance_m],
         },
         "rover": asdict(rover),
         "source": source or {},

@@ -44,6 +44,9 @@ class Route:
     fence_px: np.ndarray  # (M, 2) inclusion polygon
     m_per_px: float
     checks: dict[str, Check] = field(default_factory=dict)
+    # Least room between the rover's side and a row pixel, m: per lane (by index) and per turn.
+    lane_clearance_m: dict[int, float] = field(default_factory=dict)
+    turn_clearance_m: list[float] = field(default_factory=list)
 
     def length_m(self, kinds: tuple[str, ...] = ("lane", "exit", "entry", "turn")) -> float:
         return sum(_polyline_length(leg.points_px) for leg in self.legs if leg.kind in kinds) * self.m_per_px
@@ -281,6 +284,12 @@ def plan_route(
 
     route = Route(legs, order, jump, fence, m_per_px)
     route.checks = _checks(route, pairing, grid, radius_px, turn_failures)
+    for leg in legs:
+        room = (float(grid.clearance(_densify(leg.points_px, 0.5)).min()) - half_width_px) * m_per_px
+        if leg.kind == "lane":
+            route.lane_clearance_m[leg.lane] = round(room, 3)
+        elif leg.kind == "turn":
+            route.turn_clearance_m.append(round(room, 3))
     return route
 
 

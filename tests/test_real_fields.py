@@ -1,0 +1,73 @@
+"""Lanes on the hardest real dev masks: every labelled lane found once, none invented.
+
+These are the fields where pairing the two headlands' waypoints went wrong even with the labelled
+ends: rows bent through 90 degrees (img104, img108), staggered row ends deep inside the field
+(img112, img145), wide strips where a row is missing (img100, img104), tight rows (img126).
+Skipped where ../shared/data is not beside the project.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from headland.edge.labelled import read_mask_png, read_waypoints
+from headland.edge.plan import plan_mask
+from headland.mission.lane_score import labelled_lanes, score_route, tolerance_px
+from headland.mission.lanes import find_lanes
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-curved-dev"
+pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} is not here (../shared/data)")
+HARDEST = ["img100", "img104", "img108", "img112", "img126", "img145"]
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return read_waypoints(DATA)
+
+
+@pytest.mark.parametrize("name", HARDEST)
+def test_every_labelled_lane_is_found_once_and_none_invented(truth, name):
+    xy, labels = truth[name]
+    mask = read_mask_png(DATA / f"{name}.png")
+    labelled = labelled_lanes(xy, labels)
+    tol = tolerance_px(labelled)
+    pairing = find_lanes(mask, xy, labels)
+    hits = np.zeros(len(labelled), int)
+    for lane in pairing.lanes:
+        ends = np.stack([lane.start_px, lane.end_px])
+        d = np.minimum(
+            np.linalg.norm(labelled - ends, axis=2).max(axis=1),
+            np.linalg.norm(labelled - ends[::-1], axis=2).max(axis=1),
+        )
+        assert d.min() <= tol, f"{name}: lane between rows {lane.rows} matches no labelled lane"
+        hits[int(np.argmin(d))] += 1
+    assert np.all(hits == 1), f"{name}: labelled lanes found {hits.tolist()} times"
+    # The labelled ends mark every lane end: none is left inferred, none unexplained.
+    assert pairing.completed == 0 and len(pairing.unpaired_px) == 0
+
+
+def test_the_headlands_follow_the_labels(truth):
+    """Each lane starts at its class-0 end: the waypoints' votes turn the whole field."""
+    xy, labels = truth["img104"]
+    pairing = find_lanes(read_mask_png(DATA / "img104.png"), xy, labels)
+    starts = xy[labels == 0]
+    for lane in pairing.lanes:
+        assert np.min(np.linalg.norm(starts - lane.start_px, axis=1)) <= tolerance_px(
+            labelled_lanes(xy, labels)
+        )
+
+
+def test_a_staggered_curved_field_drives_every_labelled_lane_once(truth, tmp_path):
+    """img112: lanes that end at the shorter row deep inside the field, their ways out curved."""
+    xy, labels = truth["img112"]
+    result = plan_mask(DATA / "img112.png", tmp_path / "img112", lambda _: (xy, labels), gsd_m=0.15)
+    score = score_route(result.route.legs, read_mask_png(DATA / "img112.png"), xy, labels)
+    assert score.driven == score.labelled and score.invented == 0
+    # Rows 2.8 m apart (median) and 0.47 m wide leave 2.3 m: a 1 m rover has at most
+    # (2.3 - 1) / 2 = 0.66 m on its nearer side, however it drives; narrower lanes leave less.
+    room = result.report["clearance_cm"]["lanes"]
+    assert len(room) == score.labelled
+    assert max(room.values()) <= 70, room
+    turns = sum(leg.kind == "turn" for leg in result.route.legs)
+    assert len(result.report["clearance_cm"]["turns"]) == turns
