@@ -25,6 +25,7 @@ REACH_SPACINGS = 6.0  # a neighbour further than this across is another block, n
 MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, not lanes
 HOLE_SAMPLES = 3  # rays in a row that may meet another row inside a lane (a stray piece)
 BLIND_SPACINGS = 4.0  # how long a lane may be wider than the reach and still be the same lane
+MAX_SPACING_PX = 100.0  # rows further apart are blocks of a field, not its row spacing
 MARK_SPACINGS = 1.0  # a waypoint marks a lane end within this many spacings of it
 
 
@@ -73,7 +74,7 @@ def _spacing(mask: np.ndarray) -> float:
     rows = find_rows(mask, spacing_px=0.0)  # no gap bridged: pieces only
     if len(rows) < 2:
         return float("nan")
-    hits = _neighbours(rows, mask.shape, reach_px=0.25 * max(mask.shape), every=4)
+    hits = _neighbours(rows, mask.shape, reach_px=MAX_SPACING_PX, every=4)
     d = np.concatenate([h[1][(h[0] >= 0) & np.isfinite(h[1])] for side in hits for h in side])
     return float(np.median(d)) if len(d) else float("nan")
 
