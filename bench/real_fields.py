@@ -28,7 +28,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from headland.edge.labelled import read_waypoints  # noqa: E402
+from headland.edge.labelled import read_mask_png, read_waypoints  # noqa: E402
 from headland.edge.plan import DEFAULT_MODEL, PlanError, model_detector, plan_mask  # noqa: E402
 from headland.mission.lane_score import score_route  # noqa: E402
 
@@ -61,8 +61,7 @@ def run_set(folder: Path, source: str, out: Path, detect_model) -> dict:
             figures["labelled"] += len(xy) // 2
             wrong.append(f"{name} (no plan: {err})")
             continue
-        rows = cv2.imread(str(folder / f"{name}.png"), cv2.IMREAD_GRAYSCALE) == 0
-        score = score_route(result.route.legs, rows, xy, labels)
+        score = score_route(result.route.legs, read_mask_png(folder / f"{name}.png"), xy, labels)
         figures["labelled"] += score.labelled
         figures["driven"] += score.driven
         figures["invented"] += score.invented

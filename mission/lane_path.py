@@ -1,9 +1,25 @@
-"""Lane path helpers: smoothing and simplifying a path, its heading at the ends, rows beside it."""
+"""Path helpers: length, samples along it, smoothing and simplifying, its heading at the ends, rows
+beside it."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+
+
+def polyline_length(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1))) if len(points) > 1 else 0.0
+
+
+def densify(points: np.ndarray, step: float) -> np.ndarray:
+    """Points every ``step`` or less along the polyline, its vertices included."""
+    if len(points) < 2:
+        return points
+    pieces = [
+        np.linspace(a, b, max(int(np.ceil(np.linalg.norm(b - a) / step)), 1), endpoint=False)
+        for a, b in zip(points[:-1], points[1:], strict=True)
+    ]
+    return np.concatenate([*pieces, points[-1:]])
 
 
 def smooth(points: np.ndarray, window_px: float) -> np.ndarray:

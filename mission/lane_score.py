@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from headland.mission.lane_path import densify
+
 MIN_TOLERANCE_PX = 8.0
 OVER_ROW_PX = 1.5
 STEP_PX = 0.25
@@ -54,35 +56,31 @@ def px_over_rows(rows: np.ndarray, points_px: np.ndarray) -> float:
     points = np.asarray(points_px, float)
     if len(points) < 2:
         return 0.0
-    pieces = [
-        np.linspace(a, b, max(int(np.ceil(np.linalg.norm(b - a) / STEP_PX)), 1), endpoint=False)
-        for a, b in zip(points[:-1], points[1:], strict=True)
-    ]
-    samples = np.rint(np.concatenate(pieces)).astype(int)
+    # The last vertex is left out: it is where the next leg starts.
+    samples = np.rint(densify(points, STEP_PX)[:-1]).astype(int)
     h, w = rows.shape
     inside = (samples[:, 0] >= 0) & (samples[:, 0] < w) & (samples[:, 1] >= 0) & (samples[:, 1] < h)
     return float(np.count_nonzero(rows[samples[inside, 1], samples[inside, 0]])) * STEP_PX
 
 
+def match_lanes(ends: np.ndarray, lanes: np.ndarray, tol: float) -> np.ndarray:
+    """For each (start, end) pair of ``ends`` (M, 2, 2), the labelled lane whose two ends both lie
+    within ``tol`` of it, either way round, the nearest such (-1: none)."""
+    ends = np.asarray(ends, float).reshape(-1, 2, 2)
+    if len(lanes) == 0:
+        return np.full(len(ends), -1)
+    forward = np.linalg.norm(lanes[None] - ends[:, None], axis=3).max(axis=2)
+    backward = np.linalg.norm(lanes[None] - ends[:, None, ::-1], axis=3).max(axis=2)
+    distance = np.minimum(forward, backward)
+    nearest = np.argmin(distance, axis=1)
+    return np.where(distance[np.arange(len(ends)), nearest] <= tol, nearest, -1)
+
+
 def score_route(legs, rows: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> RouteScore:
     """Score ``legs`` (objects with ``kind`` and ``points_px``) against a field's labelled lanes."""
     lanes = labelled_lanes(xy, labels)
-    tol = tolerance_px(lanes)
-    matches = np.zeros(len(lanes), int)
-    invented = 0
-    for leg in legs:
-        if leg.kind != "lane":
-            continue
-        a, b = leg.points_px[0], leg.points_px[-1]
-        forward = np.maximum(np.linalg.norm(lanes[:, 0] - a, axis=1), np.linalg.norm(lanes[:, 1] - b, axis=1))
-        backward = np.maximum(
-            np.linalg.norm(lanes[:, 0] - b, axis=1), np.linalg.norm(lanes[:, 1] - a, axis=1)
-        )
-        distance = np.minimum(forward, backward)
-        nearest = int(np.argmin(distance)) if len(distance) else -1
-        if nearest >= 0 and distance[nearest] <= tol:
-            matches[nearest] += 1
-        else:
-            invented += 1
+    driven = [leg.points_px[[0, -1]] for leg in legs if leg.kind == "lane"]
+    matched = match_lanes(np.array(driven).reshape(-1, 2, 2), lanes, tolerance_px(lanes))
+    matches = np.bincount(matched[matched >= 0], minlength=len(lanes))
     over = sum(px_over_rows(rows, leg.points_px) >= OVER_ROW_PX for leg in legs)
-    return RouteScore(len(lanes), int(np.sum(matches == 1)), invented, int(over))
+    return RouteScore(len(lanes), int(np.sum(matches == 1)), int(np.sum(matched < 0)), int(over))

@@ -17,7 +17,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from headland.mission.rows import STEP_PX, Row, find_rows
+from headland.mission.lane_path import polyline_length
+from headland.mission.rows import STEP_PX, Row, find_rows, row_pieces
 
 RAY_STEP_PX = 0.5
 SAMPLE_EVERY = 2  # rays from every second centreline vertex (STEP_PX apart): about 4 px
@@ -35,7 +36,7 @@ class Lane:
 
     index: int  # position across the field, 0 = one side of the field
     path_px: np.ndarray  # (N, 2) x, y down the middle, from the headland-0 end to the headland-1 end
-    rows: tuple[int, int] = (-1, -1)  # the two rows it lies between
+    rows: tuple[int, int]  # the two rows it lies between
 
     @property
     def start_px(self) -> np.ndarray:
@@ -53,28 +54,25 @@ class LanePairing:
     spacing_px: float  # median distance between neighbouring rows
     completed: int = 0  # lanes with an end that no waypoint marks
     inferred_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # those ends
-    rows: list[Row] = field(default_factory=list)
 
 
 def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePairing:
     """Lanes of ``mask`` (bool, True = crop row), their headlands named by the waypoints."""
     mask = np.asarray(mask, bool)
     xy = np.asarray(xy, float).reshape(-1, 2)
-    spacing = _spacing(mask)
+    pieces = row_pieces(mask)
+    spacing = _spacing(find_rows(pieces, spacing_px=0.0), mask.shape)  # no gap bridged yet
     if not np.isfinite(spacing):
         return LanePairing([], xy, spacing)
-    rows = find_rows(mask, spacing)
-    paths = _lane_paths(rows, mask.shape, spacing)
-    lanes = _ordered(paths)
-    return _named_by_waypoints(lanes, xy, np.asarray(labels), spacing, rows)
+    paths = _lane_paths(find_rows(pieces, spacing), mask.shape, spacing)
+    return _named_by_waypoints(_ordered(paths), xy, np.asarray(labels), spacing)
 
 
-def _spacing(mask: np.ndarray) -> float:
+def _spacing(pieces: list[Row], shape) -> float:
     """Median distance between neighbouring rows, from rays square to the rows' pieces."""
-    rows = find_rows(mask, spacing_px=0.0)  # no gap bridged: pieces only
-    if len(rows) < 2:
+    if len(pieces) < 2:
         return float("nan")
-    hits = _neighbours(rows, mask.shape, reach_px=MAX_SPACING_PX, every=4)
+    hits = _neighbours(pieces, shape, reach_px=MAX_SPACING_PX, every=4)
     d = np.concatenate([h[1][(h[0] >= 0) & np.isfinite(h[1])] for side in hits for h in side])
     return float(np.median(d)) if len(d) else float("nan")
 
@@ -173,20 +171,18 @@ def _lane_paths(rows: list[Row], shape, spacing: float) -> list[tuple[tuple[int,
                 if len(idx) < 2 or _continues_past_rows(runs, i, distance):
                     continue
                 middle = (row.points_px[at[idx]] + across[idx]) / 2
-                if _length(middle) >= MIN_LANE_SPACINGS * spacing:
-                    seen.setdefault((min(k, j), max(k, j)), []).append(
-                        np.concatenate([middle, distance[idx, None]], axis=1)
-                    )
+                if polyline_length(middle) >= MIN_LANE_SPACINGS * spacing:
+                    seen.setdefault((min(k, j), max(k, j)), []).append(middle)
     lanes = []
     for pair, views in seen.items():
-        views.sort(key=_length, reverse=True)
+        views.sort(key=polyline_length, reverse=True)
         main = views[0]
         # The other row's view of the same stretch: it reaches the shorter row's end exactly.
         others = [v for v in views[1:] if _overlaps(main, v, spacing)]
         if not others:
             continue  # seen from one row only: a ray glancing off a row end
         lanes.append((pair, _merge(main, others)))
-    return [(pair, path[:, :2]) for pair, path in lanes]
+    return lanes
 
 
 def _continues_past_rows(runs, i: int, distance: np.ndarray) -> bool:
@@ -215,31 +211,19 @@ def _continues_past_rows(runs, i: int, distance: np.ndarray) -> bool:
     return False
 
 
-def _length(points: np.ndarray) -> float:
-    xy = points[:, :2]
-    return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))) if len(xy) > 1 else 0.0
-
-
-def _width(path: np.ndarray) -> float:
-    """Median distance between the two rows of a lane (the third column of its middles)."""
-    return float(np.median(path[:, 2]))
-
-
 def _overlaps(main: np.ndarray, other: np.ndarray, spacing: float) -> bool:
-    return bool(np.median(cKDTree(main[:, :2]).query(other[:, :2])[0]) < spacing / 2)
+    return bool(np.median(cKDTree(main).query(other)[0]) < spacing / 2)
 
 
 def _merge(main: np.ndarray, others: list[np.ndarray]) -> np.ndarray:
-    """The middles seen from both rows (x, y, width), ordered along ``main``."""
+    """The middles seen from both rows, ordered along ``main``."""
     points = np.concatenate([main, *others])
-    line = main[:, :2]
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
-    tangent = np.gradient(line, axis=0)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(main, axis=0), axis=1))])
+    tangent = np.gradient(main, axis=0)
     tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
-    near = cKDTree(line).query(points[:, :2])[1]
-    along = s[near] + np.sum((points[:, :2] - line[near]) * tangent[near], axis=1)
-    ordered = points[np.argsort(along, kind="stable")]
-    return ordered
+    near = cKDTree(main).query(points)[1]
+    along = s[near] + np.sum((points - main[near]) * tangent[near], axis=1)
+    return points[np.argsort(along, kind="stable")]
 
 
 def _ordered(paths: list[tuple[tuple[int, int], np.ndarray]]) -> list[Lane]:
@@ -280,7 +264,7 @@ def _ordered(paths: list[tuple[tuple[int, int], np.ndarray]]) -> list[Lane]:
     return lanes
 
 
-def _named_by_waypoints(lanes: list[Lane], xy, labels, spacing: float, rows: list[Row]) -> LanePairing:
+def _named_by_waypoints(lanes: list[Lane], xy, labels, spacing: float) -> LanePairing:
     """Lanes turned so that their first end is on headland 0, by the waypoints' votes."""
     radius = MARK_SPACINGS * spacing
     ends = np.array([[lane.start_px, lane.end_px] for lane in lanes]).reshape(-1, 2)
@@ -308,7 +292,6 @@ def _named_by_waypoints(lanes: list[Lane], xy, labels, spacing: float, rows: lis
         spacing,
         int(np.count_nonzero(lonely.any(axis=1))),
         ends[~marked].reshape(-1, 2),
-        rows,
     )
 
 

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from headland.mission.dubins import dubins_paths
-from headland.mission.lane_path import end_direction, row_beside, simplify, smooth
+from headland.mission.lane_path import densify, end_direction, polyline_length, row_beside, simplify, smooth
 from headland.mission.lanes import LanePairing, lane_order, lanes_to_skip
 from headland.mission.rover import RoverConfig
 
@@ -49,7 +49,7 @@ class Route:
     turn_clearance_m: list[float] = field(default_factory=list)
 
     def length_m(self, kinds: tuple[str, ...] = ("lane", "exit", "entry", "turn")) -> float:
-        return sum(_polyline_length(leg.points_px) for leg in self.legs if leg.kind in kinds) * self.m_per_px
+        return sum(polyline_length(leg.points_px) for leg in self.legs if leg.kind in kinds) * self.m_per_px
 
     @property
     def start_px(self) -> np.ndarray:
@@ -58,10 +58,6 @@ class Route:
     @property
     def passed(self) -> bool:
         return all(c.passed for c in self.checks.values())
-
-
-def _polyline_length(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1))) if len(points) > 1 else 0.0
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -93,10 +89,14 @@ class _Field:
         between = (offset > lo + 1.0) & (offset < hi - 1.0)
         return float(np.max(self.row_xy[between] @ outward)) if between.any() else -math.inf
 
+    def _canvas(self, points_px: np.ndarray) -> np.ndarray:
+        """Canvas (x, y) pixel of each point."""
+        xy = np.rint(np.asarray(points_px, float) + self.pad).astype(int)
+        return np.clip(xy, 0, np.array(self.row_distance.shape[::-1]) - 1)
+
     def clearance(self, points_px: np.ndarray) -> np.ndarray:
         """Distance (px) from each point to the nearest row pixel."""
-        xy = np.rint(np.asarray(points_px, float) + self.pad).astype(int)
-        xy = np.clip(xy, 0, np.array(self.row_distance.shape[::-1]) - 1)
+        xy = self._canvas(points_px)
         return self.row_distance[xy[:, 1], xy[:, 0]]
 
     def drive_out(self, start, heading, spacing_px, extra_px, max_px, radius_px):
@@ -111,6 +111,7 @@ class _Field:
         step = 2.0
         turn = min(step / max(radius_px, 1e-9), np.radians(20))
         fan = np.linspace(-turn, turn, 5)
+        cos, sin = np.cos(fan), np.sin(fan)
         p, h = np.asarray(start, float), _unit(np.asarray(heading, float))
         points, travelled = [p], 0.0
         while travelled < max_px:
@@ -119,8 +120,7 @@ class _Field:
                 self.rows, p, -normal, spacing_px
             ):
                 break
-            c, s_ = np.cos(fan), np.sin(fan)
-            options = np.stack([c * h[0] - s_ * h[1], s_ * h[0] + c * h[1]], 1)
+            options = np.stack([cos * h[0] - sin * h[1], sin * h[0] + cos * h[1]], 1)
             room = self.clearance(p + 0.5 * spacing_px * options)
             straight = len(fan) // 2
             # Straight on while that keeps the rover near the middle; else the roomiest way.
@@ -134,8 +134,7 @@ class _Field:
 
     def _too_close(self, points_px: np.ndarray) -> np.ndarray:
         """Canvas (x, y) of the samples, every half pixel, closer to a row than half the rover width."""
-        samples = _densify(np.asarray(points_px, float), 0.5) + self.pad
-        xy = np.clip(np.rint(samples).astype(int), 0, np.array(self.row_distance.shape[::-1]) - 1)
+        xy = self._canvas(densify(np.asarray(points_px, float), 0.5))
         return xy[self.row_distance[xy[:, 1], xy[:, 0]] < self.half_width_px]
 
     def crossings(self, points_px: np.ndarray) -> int:
@@ -153,16 +152,6 @@ class _Field:
             ):
                 return True
         return False
-
-
-def _densify(points: np.ndarray, step: float) -> np.ndarray:
-    if len(points) < 2:
-        return points
-    pieces = [
-        np.linspace(a, b, max(int(np.ceil(np.linalg.norm(b - a) / step)), 1), endpoint=False)
-        for a, b in zip(points[:-1], points[1:], strict=True)
-    ]
-    return np.concatenate([*pieces, points[-1:]])
 
 
 def field_fence(rows: np.ndarray, margin_px: float, tolerance_px: float) -> np.ndarray:
@@ -284,12 +273,6 @@ def plan_route(
 
     route = Route(legs, order, jump, fence, m_per_px)
     route.checks = _checks(route, pairing, grid, radius_px, turn_failures)
-    for leg in legs:
-        room = (float(grid.clearance(_densify(leg.points_px, 0.5)).min()) - half_width_px) * m_per_px
-        if leg.kind == "lane":
-            route.lane_clearance_m[leg.lane] = round(room, 3)
-        elif leg.kind == "turn":
-            route.turn_clearance_m.append(round(room, 3))
     return route
 
 
@@ -352,7 +335,16 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
             f"{pairing.completed} lane(s) with an end no waypoint marks",
         ),
     }
-    crossing = [(i, leg.kind, grid.crossings(leg.points_px)) for i, leg in enumerate(route.legs)]
+    crossing = []
+    for i, leg in enumerate(route.legs):
+        # Samples every half pixel: closer to a row than half the rover width is a crossing.
+        distance = grid.clearance(densify(leg.points_px, 0.5))
+        crossing.append((i, leg.kind, int(np.count_nonzero(distance < grid.half_width_px))))
+        room_m = round((float(distance.min()) - grid.half_width_px) * route.m_per_px, 3)
+        if leg.kind == "lane":
+            route.lane_clearance_m[leg.lane] = room_m
+        elif leg.kind == "turn":
+            route.turn_clearance_m.append(room_m)
     bad = [(i, kind, c) for i, kind, c in crossing if c]
     detail = "no leg over a row"
     if bad:

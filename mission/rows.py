@@ -16,6 +16,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
+from headland.mission.lane_path import polyline_length, smooth
+
 STEP_PX = 2.0  # spacing of the centreline vertices
 MIN_PIECE_PX = 4.0  # skeleton branches shorter than this are spurs of a blobby row end
 TANGENT_PX = 10.0  # how far back from a piece end its direction is measured
@@ -32,7 +34,7 @@ class Row:
 
     @property
     def length_px(self) -> float:
-        return float(np.sum(np.linalg.norm(np.diff(self.points_px, axis=0), axis=1)))
+        return polyline_length(self.points_px)
 
 
 def thin(image: np.ndarray) -> np.ndarray:
@@ -77,15 +79,29 @@ def _crossings(n: list[np.ndarray]) -> np.ndarray:
     return sum(((ring[i] == 0) & (ring[i + 1] == 1)).astype(np.int8) for i in range(8))
 
 
-def find_rows(mask: np.ndarray, spacing_px: float) -> list[Row]:
-    """The rows of ``mask`` (bool, True = crop row) as centrelines, longest first.
+@dataclass(frozen=True)
+class RowPieces:
+    """The skeleton of a mask's rows, cut where branches meet: found once, joined for any spacing."""
+
+    chains: list[np.ndarray]  # ordered (N, 2) x, y pixel chains
+    width_px: float  # mean row width: row pixels per skeleton pixel
+
+
+def row_pieces(mask: np.ndarray) -> RowPieces:
+    """The row pieces of ``mask`` (bool, True = crop row)."""
+    mask = np.asarray(mask, bool)
+    chains = _pieces(mask)
+    return RowPieces(chains, float(np.count_nonzero(mask)) / max(sum(len(c) for c in chains), 1))
+
+
+def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
+    """The rows as centrelines, longest first; 0 for ``spacing_px`` gives the pieces unjoined.
 
     ``spacing_px`` (the distance between neighbouring rows) sets how long a gap along a row may be
     and how far across the row its far side may lie."""
-    pieces = _pieces(np.asarray(mask, bool))
-    chains = _bridge(pieces, spacing_px)
-    width = float(np.count_nonzero(mask)) / max(sum(len(p) for p in pieces), 1)
-    rows = [Row(_resample(_lengthened(np.concatenate(chain), width / 2), STEP_PX)) for chain in chains]
+    chains = _bridge(pieces.chains, spacing_px)
+    half = pieces.width_px / 2
+    rows = [Row(_resample(_lengthened(np.concatenate(chain), half), STEP_PX)) for chain in chains]
     return sorted((r for r in rows if len(r.points_px) >= 2), key=lambda r: -r.length_px)
 
 
@@ -246,10 +262,7 @@ def _resample(points: np.ndarray, step_px: float) -> np.ndarray:
     """Vertices every ``step_px`` along a pixel chain, smoothed over the pixel staircase."""
     if len(points) < 3:
         return points
-    k = 5
-    padded = np.concatenate([np.repeat(points[:1], k // 2, 0), points, np.repeat(points[-1:], k // 2, 0)])
-    smooth = np.stack([np.convolve(padded[:, d], np.ones(k) / k, mode="valid") for d in (0, 1)], 1)
-    smooth[0], smooth[-1] = points[0], points[-1]
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(smooth, axis=0), axis=1))])
+    smoothed = smooth(points, 5)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(smoothed, axis=0), axis=1))])
     at = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step_px)) + 1, 2))
-    return np.stack([np.interp(at, s, smooth[:, d]) for d in (0, 1)], 1)
+    return np.stack([np.interp(at, s, smoothed[:, d]) for d in (0, 1)], 1)

@@ -13,7 +13,7 @@ import pytest
 
 from headland.edge.labelled import read_mask_png, read_waypoints
 from headland.edge.plan import plan_mask
-from headland.mission.lane_score import labelled_lanes, score_route, tolerance_px
+from headland.mission.lane_score import labelled_lanes, match_lanes, score_route, tolerance_px
 from headland.mission.lanes import find_lanes
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-curved-dev"
@@ -33,15 +33,11 @@ def test_every_labelled_lane_is_found_once_and_none_invented(truth, name):
     labelled = labelled_lanes(xy, labels)
     tol = tolerance_px(labelled)
     pairing = find_lanes(mask, xy, labels)
-    hits = np.zeros(len(labelled), int)
-    for lane in pairing.lanes:
-        ends = np.stack([lane.start_px, lane.end_px])
-        d = np.minimum(
-            np.linalg.norm(labelled - ends, axis=2).max(axis=1),
-            np.linalg.norm(labelled - ends[::-1], axis=2).max(axis=1),
-        )
-        assert d.min() <= tol, f"{name}: lane between rows {lane.rows} matches no labelled lane"
-        hits[int(np.argmin(d))] += 1
+    ends = np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes])
+    matched = match_lanes(ends, labelled, tol)
+    invented = [pairing.lanes[i].rows for i in np.flatnonzero(matched < 0)]
+    assert not invented, f"{name}: lanes between rows {invented} match no labelled lane"
+    hits = np.bincount(matched, minlength=len(labelled))
     assert np.all(hits == 1), f"{name}: labelled lanes found {hits.tolist()} times"
     # The labelled ends mark every lane end: none is left inferred, none unexplained.
     assert pairing.completed == 0 and len(pairing.unpaired_px) == 0

@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from headland.edge.spacing import row_width_px
 from headland.mission.dubins import dubins_paths
-from headland.mission.lane_score import tolerance_px
+from headland.mission.lane_score import match_lanes, tolerance_px
 from headland.mission.lanes import find_lanes, lane_order, lanes_to_skip
 from headland.mission.route import _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
@@ -89,16 +89,8 @@ def test_skip_pattern_follows_from_turning_radius_and_spacing():
 def _matched(field, pairing):
     """Index of the ground-truth lane each found lane matches (both ends within the tolerance)."""
     truth = field.waypoints.reshape(-1, 2, 2)
-    tol = tolerance_px(truth)
-    matched = []
-    for lane in pairing.lanes:
-        ends = np.stack([lane.start_px, lane.end_px])
-        d = np.minimum(
-            np.linalg.norm(truth - ends, axis=2).max(axis=1),
-            np.linalg.norm(truth - ends[::-1], axis=2).max(axis=1),
-        )
-        matched.append(int(np.argmin(d)) if d.min() <= tol else -1)
-    return matched
+    ends = np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes])
+    return match_lanes(ends, truth, tolerance_px(truth)).tolist()
 
 
 def test_a_lane_whose_waypoints_the_detector_missed_comes_from_the_mask():
