@@ -1,5 +1,5 @@
 """Where a mask lies on the ground: its affine geotransform and map CRS, and the conversions
-pixel <-> map (metres) <-> WGS84 (lon, lat).
+pixel <-> map (the CRS's units) <-> WGS84 (lon, lat).
 
 Conventions, the same in every reader and writer of this module:
 
@@ -14,7 +14,8 @@ Conventions, the same in every reader and writer of this module:
   pixel away from c, f. Its CRS is the WKT in the ``.prj`` of the same stem.
 * A JSON sidecar is ``{"crs": "EPSG:32632" or WKT, "affine": [a, b, c, d, e, f]}``, affine as above.
 
-Planning works in metres, so a Georef with a CRS must be a projected CRS in metres (UTM, for one).
+A Georef may be in any map CRS: projected (in metres, feet...) or geographic
+(degrees). Planning needs ground metres: :mod:`headland.edge.ground` brings a Georef there.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tifffile
+import rasterio
 from pyproj import CRS, Transformer
 from pyproj.enums import TransformDirection, WktVersion
 from pyproj.exceptions import CRSError, ProjError
@@ -34,14 +35,9 @@ from pyproj.exceptions import CRSError, ProjError
 AffineTuple = tuple[float, float, float, float, float, float]
 WGS84 = "EPSG:4326"
 
-# GeoTIFF 1.1 (OGC 19-008r4) tags, keys and values used here.
-_TAG_PIXEL_SCALE, _TAG_TIEPOINT, _TAG_TRANSFORMATION, _TAG_GEOKEYS = 33550, 33922, 34264, 34735
-_KEY_MODEL_TYPE, _KEY_RASTER_TYPE, _KEY_PROJECTED_CRS, _KEY_LINEAR_UNITS = 1024, 1025, 3072, 3076
-_MODEL_PROJECTED, _PIXEL_IS_AREA, _PIXEL_IS_POINT, _USER_DEFINED, _METRE = 1, 1, 2, 32767, 9001
-
 
 class GeorefError(ValueError):
-    """A georeference headland cannot plan with: malformed, geographic, unknown or missing CRS."""
+    """A georeference headland cannot use: a malformed affine, an unknown, missing or non-map CRS."""
 
 
 def _describe(crs: CRS) -> str:
@@ -49,28 +45,25 @@ def _describe(crs: CRS) -> str:
     return f"{crs.name} ({':'.join(authority)})" if authority else crs.name
 
 
-def _planning_crs(crs: Any) -> CRS:
-    """``crs`` as a pyproj CRS, checked to be projected and in metres; a compound CRS's horizontal part."""
+def _map_crs(crs: Any) -> CRS:
+    """``crs`` as a pyproj map CRS (projected or geographic); a compound CRS's horizontal part."""
     try:
         crs = CRS.from_user_input(crs)
     except CRSError as err:
         raise GeorefError(f"not a coordinate reference system ({err})") from None
-    if crs.is_compound:  # projected + height: lanes and turns are planned on the horizontal part
+    if crs.is_compound:  # horizontal + height: lanes and turns are planned on the horizontal part
         crs = crs.sub_crs_list[0]
-    reproject = "the mask must be in a projected CRS in metres such as UTM: reproject it"
-    if crs.is_geographic:
-        raise GeorefError(f"the CRS {_describe(crs)} is geographic (degrees); {reproject}")
-    if not crs.is_projected:
-        raise GeorefError(f"the CRS {_describe(crs)} is not a projected map CRS; {reproject}")
-    if any(axis.unit_conversion_factor != 1.0 for axis in crs.axis_info):
-        units = ", ".join(sorted({axis.unit_name for axis in crs.axis_info}))
-        raise GeorefError(f"the CRS {_describe(crs)} is in {units}, not metres; {reproject}")
+    if not (crs.is_projected or crs.is_geographic):
+        raise GeorefError(
+            f"the CRS {_describe(crs)} is not a map CRS (neither projected nor geographic: geocentric, "
+            "local or engineering?): save the mask in a map CRS such as UTM"
+        )
     return crs
 
 
 @dataclass(frozen=True)
 class Georef:
-    """The affine geotransform (map metres) and map CRS of a mask.
+    """The affine geotransform (pixels -> map units) and map CRS of a mask.
 
     ``crs`` None means a local metric frame only (see :meth:`from_gsd`): distances are right, but
     there is no way to GNSS coordinates. A CRS may be given as a pyproj CRS, "EPSG:..." or WKT; it is
@@ -89,7 +82,7 @@ class Georef:
             raise GeorefError(f"the affine {values} maps pixels onto a line (zero pixel area)")
         object.__setattr__(self, "affine", values)
         if self.crs is not None:
-            object.__setattr__(self, "crs", _planning_crs(self.crs))
+            object.__setattr__(self, "crs", _map_crs(self.crs))
 
     @classmethod
     def from_gsd(cls, gsd_m: float) -> Georef:
@@ -99,8 +92,9 @@ class Georef:
         return cls((gsd_m, 0.0, 0.0, 0.0, -gsd_m, 0.0), None)
 
     @property
-    def pixel_size_m(self) -> float:
-        """Mean ground length of one pixel step along a row and along a column."""
+    def pixel_size(self) -> float:
+        """Mean length of one pixel step along a row and along a column, in map units (metres for
+        :meth:`from_gsd`; ground metres for any CRS come from :mod:`headland.edge.ground`)."""
         a, b, _, d, e, _ = self.affine
         return (math.hypot(a, d) + math.hypot(b, e)) / 2
 
@@ -108,7 +102,7 @@ class Georef:
     def is_rotated(self) -> bool:
         a, b, _, d, e, _ = self.affine
         # Below a billionth of a pixel the "rotation" is rounding in the producer's arithmetic.
-        return abs(b) + abs(d) > 1e-9 * self.pixel_size_m
+        return abs(b) + abs(d) > 1e-9 * self.pixel_size
 
 
 def _points(xy: Any) -> np.ndarray:
@@ -124,13 +118,13 @@ def _linear(georef: Georef) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pixel_to_map(georef: Georef, xy_px: Any) -> np.ndarray:
-    """(N, 2) map x, y (metres) of pixel coordinates x = col, y = row (integers = pixel centres)."""
+    """(N, 2) map x, y (map units) of pixel coordinates x = col, y = row (integers = pixel centres)."""
     matrix, origin = _linear(georef)
     return (_points(xy_px) + 0.5) @ matrix.T + origin
 
 
 def map_to_pixel(georef: Georef, xy_map: Any) -> np.ndarray:
-    """(N, 2) pixel x = col, y = row (integers = pixel centres) of map x, y (metres)."""
+    """(N, 2) pixel x = col, y = row (integers = pixel centres) of map x, y (map units)."""
     matrix, origin = _linear(georef)
     return (_points(xy_map) - origin) @ np.linalg.inv(matrix).T - 0.5
 
@@ -254,72 +248,18 @@ def read_sidecar(path: str | Path) -> Georef:
         raise GeorefError(f"sidecar {path.name}: {err}") from None
 
 
-def _geotiff_affine(geokeys: dict[str, Any]) -> AffineTuple:
-    if "ModelTransformation" in geokeys:
-        m = np.asarray(geokeys["ModelTransformation"], dtype=float).reshape(4, 4)
-        return (m[0, 0], m[0, 1], m[0, 3], m[1, 0], m[1, 1], m[1, 3])
-    if "ModelPixelScale" not in geokeys or "ModelTiepoint" not in geokeys:
-        raise GeorefError(
-            "the GeoTIFF has no affine geotransform (neither ModelTransformation nor ModelPixelScale with "
-            "ModelTiepoint; ground control points alone?): warp it to a regular grid first"
-        )
-    sx, sy = (float(v) for v in geokeys["ModelPixelScale"][:2])
-    col, row, _, x, y, _ = (float(v) for v in geokeys["ModelTiepoint"][:6])
-    return (sx, 0.0, x - col * sx, 0.0, -sy, y + row * sy)  # sy > 0: northing falls downwards
-
-
-def _geotiff_crs(geokeys: dict[str, Any]) -> CRS:
-    code = geokeys.get("ProjectedCSTypeGeoKey", geokeys.get("GeographicTypeGeoKey"))
-    if code is None:
-        raise GeorefError("the GeoTIFF names no CRS (no ProjectedCSTypeGeoKey or GeographicTypeGeoKey)")
-    if int(code) == _USER_DEFINED:
-        kind = "projected" if "ProjectedCSTypeGeoKey" in geokeys else "geographic"
-        raise GeorefError(
-            f"the GeoTIFF's {kind} CRS is user-defined (key value 32767) with no EPSG code, which headland "
-            "cannot read: save the mask in an EPSG-coded projected CRS such as UTM"
-        )
-    try:
-        return CRS.from_epsg(int(code))
-    except CRSError:
-        raise GeorefError(f"the GeoTIFF's CRS code {int(code)} is not a known EPSG code") from None
-
-
-def georef_from_geokeys(geokeys: dict[str, Any]) -> Georef:
-    """The Georef of a GeoTIFF from tifffile's ``page.geotiff_tags``."""
-    affine = _geotiff_affine(geokeys)
-    if int(geokeys.get("GTRasterTypeGeoKey", _PIXEL_IS_AREA)) == _PIXEL_IS_POINT:
-        # PixelIsPoint ties map coordinates to pixel centres; move them to the corner, as GDAL does.
-        affine = _half_pixel(affine, -1.0)
-    return Georef(affine, _geotiff_crs(geokeys))
-
-
 def write_geotiff(path: str | Path, rows: np.ndarray, georef: Georef) -> None:
-    """Write a mask GeoTIFF: uint8 with rows 0 and ground 255 (as the labelled PNGs), DEFLATE, PixelIsArea."""
+    """Write a mask GeoTIFF (through GDAL): uint8 with rows 0 and ground 255 (as the labelled PNGs),
+    DEFLATE, PixelIsArea."""
     rows = np.asarray(rows)
     if rows.ndim != 2 or rows.dtype != bool:
         raise ValueError(f"rows must be a 2-D bool array, not {rows.dtype} {rows.shape}")
-    epsg = georef.crs.to_epsg() if georef.crs is not None else None
-    if epsg is None:
-        raise GeorefError("a GeoTIFF is written with an EPSG-coded CRS; this georeference has none")
-    geokeys = [1, 1, 0, 4]  # directory version 1.1.0, four keys (sorted by key id)
-    for key, value in (
-        (_KEY_MODEL_TYPE, _MODEL_PROJECTED),
-        (_KEY_RASTER_TYPE, _PIXEL_IS_AREA),
-        (_KEY_PROJECTED_CRS, epsg),
-        (_KEY_LINEAR_UNITS, _METRE),
-    ):
-        geokeys += [key, 0, 1, value]
-    a, b, c, d, e, f = georef.affine
-    if georef.is_rotated or a < 0 or e > 0:  # what a pixel scale can't say, as GDAL decides it
-        transform = [a, b, 0.0, c, d, e, 0.0, f, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
-        tags = [(_TAG_TRANSFORMATION, "d", 16, transform, True)]
-    else:
-        tags = [
-            (_TAG_PIXEL_SCALE, "d", 3, (a, -e, 0.0), True),
-            (_TAG_TIEPOINT, "d", 6, (0, 0, 0, c, f, 0), True),
-        ]
-    tags.append((_TAG_GEOKEYS, "H", len(geokeys), geokeys, True))
-    pixels = np.where(rows, 0, 255).astype(np.uint8)
-    tifffile.imwrite(
-        path, pixels, photometric="minisblack", compression="zlib", extratags=tags, metadata=None
-    )
+    if georef.crs is None:
+        raise GeorefError("a GeoTIFF is written with a map CRS; this georeference has none")
+    profile = dict(driver="GTiff", width=rows.shape[1], height=rows.shape[0], count=1, dtype="uint8")
+    # The WKT carries any CRS; GDAL also writes its EPSG code into the GeoKeys when it has one.
+    transform = rasterio.Affine(*georef.affine)
+    with rasterio.open(
+        path, "w", **profile, crs=georef.crs.to_wkt(), transform=transform, compress="deflate"
+    ) as dst:
+        dst.write(np.where(rows, 0, 255).astype(np.uint8), 1)

@@ -1,8 +1,11 @@
 """Reading a crop-row mask: a file -> rows (bool, True = crop row) and its georeference.
 
-Formats, told by the file's signature rather than its name:
+Pixels are read through GDAL (rasterio), with every compression it decodes (DEFLATE, LZW, ZSTD,
+JPEG, PackBits...), tiled or striped, classic TIFF or BigTIFF. Formats, told by the file's signature
+rather than its name (GDAL is allowed that one driver and no sibling files, so a name can't make it
+open something else):
 
-* GeoTIFF, one band of any integer, float or 1-bit type, georeferenced by its own GeoKeys;
+* GeoTIFF, georeferenced by its own tags (any CRS, PixelIsArea or PixelIsPoint, rotated or not);
 * PNG, TIFF or JPEG with a world file (``.pgw``/``.pngw``, ``.tfw``/``.tifw``, ``.jgw``/``.jpgw``, or
   ``.wld``) and the ``.prj`` of the same stem;
 * PNG (or TIFF, JPEG) with a JSON sidecar ``<stem>.geo.json`` or ``<stem>.json``:
@@ -11,11 +14,15 @@ Formats, told by the file's signature rather than its name:
   GDAL/rasterio order; see :mod:`headland.edge.georef`);
 * a plain PNG: no georeference (``Georef.from_gsd`` plans it in metres).
 
-The first of these that a file has is used: a GeoTIFF's own keys, then a world file, then a sidecar.
+The first of these that a file has is used: a GeoTIFF's own tags, then a world file, then a sidecar.
 
-Masks arrive from other machines, perhaps half-written, huge, or not masks at all: the file size and
-the pixel count (from the header) are checked before any pixel is decoded, and every failure is a
-:class:`MaskError` naming the file and saying what is wrong.
+Bands: one band (grey, or a palette of two colours), or grey saved as RGB (equal bands), each
+with or without an alpha band. Alpha, nodata and GDAL's mask band mark pixels that are not field:
+neither row nor ground. Bands that differ (an orthophoto) are refused.
+
+Masks arrive from other machines, perhaps half-written, huge, or not masks at all: the file size,
+the pixel count and the bands (from the header) are checked before any pixel is decoded, and every
+failure is a :class:`MaskError` naming the file and saying what is wrong, on one line.
 
 A mask has two levels, split at the midpoint of its value range. Which one is the crop rows is set
 (``dark-rows``, ``light-rows``) or detected (``auto``): rows are the smaller part of a field.
@@ -23,17 +30,17 @@ A mask has two levels, split at the midpoint of its value range. Which one is th
 
 from __future__ import annotations
 
-import struct
-import zlib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-import cv2
 import numpy as np
-import tifffile
+import rasterio
+from rasterio.enums import ColorInterp, MaskFlags
+from rasterio.errors import NotGeoreferencedWarning, RasterioError
 
-from headland.edge.georef import Georef, GeorefError, georef_from_geokeys, read_sidecar, read_world_file
+from headland.edge.georef import Georef, GeorefError, read_sidecar, read_world_file
 
 Polarity = Literal["auto", "dark-rows", "light-rows"]
 POLARITIES = ("auto", "dark-rows", "light-rows")
@@ -43,15 +50,29 @@ NEAR_LEVEL = 0.25  # of the value range, from the darkest or from the lightest v
 MIN_TWO_LEVEL_SHARE = 0.97  # of the pixels, near one of the two levels
 # Crop rows cover well under half of a field (2-6 % of the labelled masks): near half, "auto" can't tell.
 MAX_ROW_SHARE_AUTO = 0.45
+# Grey saved as RGB: equal bands, but JPEG rounds each band on its own (a level or two).
+EQUAL_BANDS = 0.02  # of the value range
+MAX_BANDS = 4  # RGBA; more is a multispectral image, refused from the header
+_SLICE = 1 << 20  # pixels compared at a time
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# Signature -> the one GDAL driver allowed to open the file, and the format's name in messages.
+_SIGNATURES = {
+    b"\x89PNG\r\n\x1a\n": ("PNG", "PNG"),
+    b"II*\x00": ("GTiff", "TIFF"),
+    b"MM\x00*": ("GTiff", "TIFF"),
+    b"II+\x00": ("GTiff", "TIFF"),  # BigTIFF
+    b"MM\x00+": ("GTiff", "TIFF"),
+    b"\xff\xd8\xff": ("JPEG", "JPEG"),
+}
 _PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # the last chunk, with its fixed CRC
-_TIFF_SIGNATURES = (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")  # classic and BigTIFF
-_JPEG_SIGNATURE = b"\xff\xd8\xff"
-_JPEG_EOI = b"\xff\xd9"
-# Start-of-frame markers (they carry the image size); C4, C8 and CC share the range but are not frames.
-_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
-_JPEG_NO_LENGTH = frozenset([0x01, *range(0xD0, 0xD8)])
+_GDAL_OPTIONS = {
+    # Sibling files are ours to read (world file, .prj, sidecar): GDAL neither lists the inbox folder
+    # nor picks up a stray .aux.xml, .msk or .ovr beside the mask.
+    "GDAL_DISABLE_READDIR_ON_OPEN": "EMPTY_DIR",
+    "GDAL_PAM_ENABLED": "NO",  # and writes no .aux.xml beside it
+    # A cut-off JPEG is otherwise decoded with grey filling the missing part, and only a warning.
+    "GDAL_ERROR_ON_LIBJPEG_WARNING": "TRUE",
+}
 
 
 class MaskError(ValueError):
@@ -98,143 +119,151 @@ def read_mask(path: str | Path, limits: MaskLimits = DEFAULT_LIMITS, polarity: P
         raise ValueError(f"polarity must be one of {', '.join(POLARITIES)}, not {polarity!r}")
     path = Path(path)
     try:
-        size = path.stat().st_size
-        if not path.is_file():
-            raise MaskError(path, "not a file")
-        if size == 0:
-            raise MaskError(path, "empty file (0 bytes): still being written, or a failed export?")
-        if size > limits.max_file_bytes:
-            raise MaskError(path, f"file too large: {size:,} bytes, the limit is {limits.max_file_bytes:,}")
-        with path.open("rb") as f:
-            head = f.read(16)
-        if head.startswith(_TIFF_SIGNATURES):
-            values, valid, georef = _read_tiff(path, size, limits)
-        elif head.startswith((_PNG_SIGNATURE, _JPEG_SIGNATURE)):
-            data = path.read_bytes()
-            check = _png_size if head.startswith(_PNG_SIGNATURE) else _jpeg_size
-            _check_pixels(path, *check(path, data), limits)
+        driver, kind = _sniff(path, limits)
+        values, valid, georef = _read_gdal(path, driver, kind, limits)
+        if georef is None:
             georef = _sidecar_georef(path)
-            values, valid = _decode(path, data), None
-        else:
-            raise MaskError(path, f"not an image: no PNG, TIFF or JPEG signature (it starts {head[:8]!r})")
     except OSError as err:
         raise MaskError(path, f"cannot read the file ({err.strerror or err})") from None
     rows, found = _rows(path, values, valid, polarity)
     return Mask(rows, georef, path, found)
 
 
-def _check_pixels(path: Path, width: int, height: int, limits: MaskLimits) -> None:
-    if width <= 0 or height <= 0:
-        raise MaskError(path, f"corrupt image header: {width} x {height} pixels")
+def _sniff(path: Path, limits: MaskLimits) -> tuple[str, str]:
+    """The GDAL driver and format name of ``path`` from its signature, after the checks that need no
+    decoder: a file, not empty, not too large, and a PNG that ends with its end chunk."""
+    size = path.stat().st_size
+    if not path.is_file():
+        raise MaskError(path, "not a file")
+    if size == 0:
+        raise MaskError(path, "empty file (0 bytes): still being written, or a failed export?")
+    if size > limits.max_file_bytes:
+        raise MaskError(path, f"file too large: {size:,} bytes, the limit is {limits.max_file_bytes:,}")
+    with path.open("rb") as f:
+        head = f.read(16)
+        f.seek(max(size - len(_PNG_IEND), 0))
+        tail = f.read()
+    found = next((v for sig, v in _SIGNATURES.items() if head.startswith(sig)), None)
+    if found is None:
+        raise MaskError(path, f"not an image: no PNG, TIFF or JPEG signature (it starts {head[:8]!r})")
+    if found[0] == "PNG" and tail != _PNG_IEND:
+        # libpng decodes a cut-off PNG without an error, the missing rows as garbage.
+        raise MaskError(path, "truncated PNG: no end chunk (IEND), a half-written or cut-off file?")
+    return found
+
+
+PixelsAndGeoref = tuple[np.ndarray, np.ndarray | None, Georef | None]
+
+
+def _read_gdal(path: Path, driver: str, kind: str, limits: MaskLimits) -> PixelsAndGeoref:
+    """One grey band, the field's pixels (None: all of them) and the file's own georeference."""
+    try:
+        with rasterio.Env(**_GDAL_OPTIONS), warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)  # a plain PNG is told by None below
+            with rasterio.open(path, driver=driver) as src:
+                _check_header(path, src, limits)
+                georef = _gdal_georef(path, src)
+                values, valid = _grey(path, src)
+    except RasterioError as err:
+        raise MaskError(path, f"corrupt or truncated {kind} (half-written?): {_gdal_reason(err)}") from None
+    return values, valid, georef
+
+
+def _gdal_reason(err: BaseException) -> str:
+    """GDAL's own words: the innermost error of the chain (rasterio wraps it in 'Read failed')."""
+    reasons = []
+    while err is not None:
+        reasons.append(" ".join(str(err).split()))
+        err = err.__cause__ or err.__context__
+    return next((r for r in reversed(reasons) if r), "GDAL gives no reason")
+
+
+def _check_header(path: Path, src: rasterio.DatasetReader, limits: MaskLimits) -> None:
+    """Refuse, from the header alone, a raster with too many pixels, too many bands or complex values."""
+    width, height = src.width, src.height
     if width * height > limits.max_pixels:
         raise MaskError(
             path,
             f"too many pixels: {width} x {height} = {width * height:,}, the limit is {limits.max_pixels:,} "
             "(resample the mask, or raise the limit if this machine has the memory)",
         )
+    if src.count > MAX_BANDS:
+        raise MaskError(path, f"{src.count} bands, a mask has one (a multispectral image? segment it first)")
+    if np.dtype(src.dtypes[0]).kind == "c":
+        raise MaskError(path, f"complex pixels ({src.dtypes[0]}): a mask has real values")
 
 
-def _png_size(path: Path, data: bytes) -> tuple[int, int]:
-    """Width and height from the IHDR chunk; refuses a PNG whose last chunk (IEND) is missing."""
-    if len(data) < 33:
-        raise MaskError(path, "truncated PNG: the file ends inside its header")
-    length, kind = struct.unpack(">I4s", data[8:16])
-    if kind != b"IHDR" or length != 13:
-        raise MaskError(path, "corrupt PNG: it does not start with an image header (IHDR)")
-    if zlib.crc32(data[12:29]) != struct.unpack(">I", data[29:33])[0]:
-        raise MaskError(path, "corrupt PNG: the image header's checksum does not match")
-    width, height = struct.unpack(">II", data[16:24])
-    if not data.endswith(_PNG_IEND):
-        raise MaskError(path, "truncated PNG: no end chunk (IEND), a half-written or cut-off file?")
-    return width, height
-
-
-def _jpeg_size(path: Path, data: bytes) -> tuple[int, int]:
-    """Width and height from the JPEG frame header; refuses a JPEG without its end-of-image marker."""
-    pos = 2
-    while pos + 4 <= len(data):
-        if data[pos] != 0xFF:
-            break
-        marker = data[pos + 1]
-        if marker == 0xFF:  # fill byte before a marker
-            pos += 1
-        elif marker in _JPEG_NO_LENGTH:
-            pos += 2
-        elif marker in _JPEG_SOF and pos + 9 <= len(data):
-            height, width = struct.unpack(">HH", data[pos + 5 : pos + 9])
-            if not data.endswith(_JPEG_EOI):
-                raise MaskError(
-                    path, "truncated JPEG: no end-of-image marker, a half-written or cut-off file?"
-                )
-            return width, height
-        elif marker in (0xDA, 0xD9):  # scan data or the end before any frame header
-            break
-        else:
-            pos += 2 + struct.unpack(">H", data[pos + 2 : pos + 4])[0]
-    raise MaskError(path, "corrupt or truncated JPEG: no frame header giving the image size")
-
-
-def _decode(path: Path, data: bytes) -> np.ndarray:
-    """The pixels of a PNG or JPEG, one channel (colour masks are made grey)."""
-    # IMREAD_UNCHANGED keeps 16-bit values and ignores EXIF orientation: a world file refers to the
-    # pixels as stored.
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise MaskError(path, "corrupt image: the pixel data cannot be decoded")
-    if image.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-        image = cv2.cvtColor(image, code)
-    return image
-
-
-TiffResult = tuple[np.ndarray, np.ndarray | None, Georef | None]
-
-
-def _read_tiff(path: Path, size: int, limits: MaskLimits) -> TiffResult:
-    """Pixels, valid (not nodata) pixels and georeference of the first image of a TIFF."""
+def _gdal_georef(path: Path, src: rasterio.DatasetReader) -> Georef | None:
+    """The georeference GDAL reads from the file itself (GeoTIFF tags); None for an image without."""
+    has_affine = src.transform != rasterio.Affine.identity()  # GDAL's stand-in for "none"
+    if not has_affine:
+        if src.gcps[0] or src.rpcs:
+            raise MaskError(
+                path,
+                "georeferenced by ground control points or RPCs only, not an affine geotransform: "
+                "warp it to a regular grid first (gdalwarp)",
+            )
+        return None
+    if src.crs is None:
+        raise MaskError(path, "the GeoTIFF has a geotransform but names no CRS")
     try:
-        with tifffile.TiffFile(path) as tif:
-            page = tif.pages[0]
-            _check_tiff_page(path, page, size, limits)
-            try:
-                georef = georef_from_geokeys(page.geotiff_tags) if page.is_geotiff else _sidecar_georef(path)
-            except GeorefError as err:
-                raise MaskError(path, str(err)) from None
-            # GDAL's nodata: pixels outside the surveyed area are neither row nor ground.
-            tag = page.tags.get("GDAL_NODATA")
-            nodata = None if tag is None else float(str(tag.value).strip("\x00 "))
-            values = _tiff_pixels(path, page)
-    except MaskError:
-        raise
-    except Exception as err:  # tifffile raises many kinds on a malformed file; all mean the same here
-        raise MaskError(path, f"corrupt TIFF: {err}") from None
-    if nodata is None:
-        return values, None, georef
-    return values, (~np.isnan(values) if np.isnan(nodata) else values != nodata), georef
+        return Georef(tuple(src.transform)[:6], src.crs.to_wkt())
+    except GeorefError as err:
+        raise MaskError(path, str(err)) from None
 
 
-def _check_tiff_page(path: Path, page: tifffile.TiffPage, size: int, limits: MaskLimits) -> None:
-    """Refuse, from the header alone, a TIFF page too large, with several bands, or cut off."""
-    _check_pixels(path, page.imagewidth, page.imagelength, limits)
-    if page.samplesperpixel != 1:
-        bands = page.samplesperpixel
-        raise MaskError(path, f"{bands} bands, a mask has one (an orthophoto? segment it first)")
-    end = max(o + n for o, n in zip(page.dataoffsets, page.databytecounts, strict=True))
-    if end > size:
-        raise MaskError(path, f"truncated TIFF: its pixels run to byte {end:,} of {size:,} (half-written?)")
+def _grey(path: Path, src: rasterio.DatasetReader) -> tuple[np.ndarray, np.ndarray | None]:
+    """The mask's one band of values, and the field's pixels from alpha / nodata / GDAL's mask band."""
+    colour = [i for i, c in enumerate(src.colorinterp, 1) if c != ColorInterp.alpha]
+    if not colour or src.count - len(colour) > 1:
+        names = ", ".join(c.name for c in src.colorinterp)
+        raise MaskError(path, f"{src.count} bands ({names}): a mask has one grey band, perhaps with alpha")
+    first = colour[0]
+    # GDAL folds alpha, nodata and an internal mask band into one mask (0 = not field, 255 = field;
+    # between them, partly transparent alpha: field when mostly opaque).
+    all_valid = MaskFlags.all_valid in src.mask_flag_enums[first - 1]
+    valid = None if all_valid else src.read_masks(first) >= 128
+    values = _band(src, first)
+    if src.colorinterp[first - 1] == ColorInterp.palette:
+        values = _palette_grey(src, first)[values]
+    for other in colour[1:]:
+        _check_equal(path, src, values, _band(src, other), valid)
+    return values, valid
 
 
-def _tiff_pixels(path: Path, page: tifffile.TiffPage) -> np.ndarray:
-    try:
-        return page.asarray()
-    except ValueError as err:
-        # tifffile decodes DEFLATE itself; LZW, JPEG or ZSTD need the imagecodecs package.
-        hint = (
-            " (pip install imagecodecs, or save the mask with DEFLATE)" if "imagecodecs" in str(err) else ""
-        )
+def _band(src: rasterio.DatasetReader, index: int) -> np.ndarray:
+    """Band ``index`` at full resolution: the one place the pixels are decoded."""
+    return src.read(index)
+
+
+def _palette_grey(src: rasterio.DatasetReader, index: int) -> np.ndarray:
+    """A look-up table from palette index to grey (luma, as a greyscale conversion computes it)."""
+    table = np.zeros(256 if src.dtypes[index - 1] == "uint8" else 65536, np.float32)
+    for entry, (r, g, b, _) in src.colormap(index).items():
+        table[entry] = 0.299 * r + 0.587 * g + 0.114 * b
+    return table
+
+
+def _check_equal(
+    path: Path, src: rasterio.DatasetReader, grey: np.ndarray, other: np.ndarray, valid: np.ndarray | None
+) -> None:
+    """Refuse bands that differ: grey saved as RGB has equal bands, an orthophoto has colours."""
+    a, b = (grey.ravel(), other.ravel()) if valid is None else (grey[valid], other[valid])
+    if a.size == 0:
+        return
+    tolerance = EQUAL_BANDS * max(float(a.max()) - float(a.min()), 1e-12)
+    # In slices: a whole band as float64 would be 8 bytes a pixel on a small computer.
+    differ = sum(
+        np.count_nonzero(np.abs(a[i : i + _SLICE].astype(np.float64) - b[i : i + _SLICE]) > tolerance)
+        for i in range(0, a.size, _SLICE)
+    )
+    if differ:
+        names = ", ".join(c.name for c in src.colorinterp)
         raise MaskError(
-            path, f"cannot decode the TIFF's {page.compression.name} pixels: {err}{hint}"
-        ) from None
+            path,
+            f"{src.count} bands ({names}) that differ in {differ / a.size:.0%} of the pixels: a colour "
+            "image (an orthophoto?), while a mask has one grey band or grey in equal bands; segment it first",
+        )
 
 
 def _world_file(path: Path) -> Path | None:
@@ -264,14 +293,12 @@ def _rows(
     path: Path, values: np.ndarray, valid: np.ndarray | None, polarity: Polarity
 ) -> tuple[np.ndarray, str]:
     """Crop rows of a two-level image, and the polarity that found them."""
-    if values.dtype == bool:
-        values = values.view(np.uint8)
     if values.dtype.kind == "f":
         finite = np.isfinite(values)
         valid = finite if valid is None else valid & finite
     sample = values if valid is None else values[valid]
     if sample.size == 0:
-        raise MaskError(path, "no crop rows: every pixel is nodata")
+        raise MaskError(path, "no crop rows: every pixel is nodata or transparent (not field)")
     low, high = float(sample.min()), float(sample.max())
     if low == high:
         raise MaskError(path, f"no crop rows: every pixel has the value {low:g}")

@@ -1,8 +1,9 @@
 """The main job: one mask file -> the mission files of its field, checked, in one output folder.
 
-Stages (each timed in report.json): read the mask and its georeference, bring it to the trained
-scale, find and cluster the waypoints, pair them into lanes, plan the route, convert it to WGS84,
-build the mission and fence items, write the files. The folder appears whole or not at all.
+Stages (each timed in report.json): read the mask and its georeference and bring it to ground
+metres (:mod:`headland.edge.ground`), bring it to the trained scale, find and cluster the
+waypoints, pair them into lanes, plan the route, convert it to WGS84, build the mission and fence
+items, write the files. The folder appears whole or not at all.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from headland.edge.georef import Georef, GeoTransformer, pixel_to_map
+from headland.edge.georef import Georef, GeorefError, GeoTransformer, pixel_to_map
+from headland.edge.ground import on_the_ground
 from headland.edge.inference import WaypointModel
 from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_mask
 from headland.edge.scale import prepare
@@ -88,25 +90,29 @@ def plan_mask(
     timings: dict[str, float] = {}
     with _stage(timings, "read_mask"):
         mask = read_mask(mask_path, limits)
-    georef = mask.georef
-    if georef is None:
-        if gsd_m is None:
-            raise PlanError(
-                f"{mask_path}: no georeference (GeoTIFF, world file + .prj or JSON sidecar): "
-                "give --gsd to plan in metres without GNSS output"
-            )
-        georef = Georef.from_gsd(gsd_m)
-    m_per_px = georef.pixel_size_m
+        georef = mask.georef
+        if georef is None:
+            if gsd_m is None:
+                raise PlanError(
+                    f"{mask_path}: no georeference (GeoTIFF, world file + .prj or JSON sidecar): "
+                    "give --gsd to plan in metres without GNSS output"
+                )
+            georef = Georef.from_gsd(gsd_m)
+        try:
+            ground = on_the_ground(mask.rows, georef, limits.max_pixels)
+        except GeorefError as err:
+            raise PlanError(f"{mask_path}: {err}") from None
+    rows, georef, m_per_px = ground.rows, ground.georef, ground.m_per_px
 
     with _stage(timings, "waypoints"):
-        xy, labels = detect(mask.rows)
+        xy, labels = detect(rows)
     if len(xy) > MAX_WAYPOINTS:
         raise PlanError(
             f"{mask_path}: {len(xy)} waypoints found, more than {MAX_WAYPOINTS}: "
             "this does not look like a crop-row mask at the trained scale"
         )
     with _stage(timings, "lanes"):
-        pairing = find_lanes(mask.rows, xy, labels)
+        pairing = find_lanes(rows, xy, labels)
     if len(pairing.lanes) < 2:
         raise PlanError(
             f"{mask_path}: {len(pairing.lanes)} lane(s) found ({len(xy)} waypoints): "
@@ -119,7 +125,7 @@ def plan_mask(
             f"{len(xy)} waypoints marks a lane end: wrong model, or not a crop-row mask at its scale"
         )
     with _stage(timings, "route"):
-        route = plan_route(mask.rows, pairing, m_per_px, rover)
+        route = plan_route(rows, pairing, m_per_px, rover)
 
     geodetic = georef.crs is not None
     with _stage(timings, "geodesy"):
@@ -133,8 +139,11 @@ def plan_mask(
         "passed": route.passed,
         "checks": {k: asdict(c) for k, c in route.checks.items()},
         "georeference": {
-            "crs": georef.crs.to_string() if geodetic else None,
+            "crs": georef.crs.to_string() if geodetic else None,  # GNSS output converts from here
+            "planned_in": ground.planned_in,  # the metric frame of every length
             "pixel_size_m": m_per_px,
+            "fit_residual_m": round(ground.fit_residual_m, 4),
+            "resampled_from_px": ground.resampled_from,  # the file's (width, height), or None
             "gnss_output": geodetic,
         },
         "row_spacing": {"px": pairing.spacing_px, "m": pairing.spacing_px * m_per_px},
@@ -164,7 +173,7 @@ def plan_mask(
     }
     _write_outputs(
         out_dir,
-        mask,
+        rows,
         xy,
         labels,
         pairing.inferred_px,
@@ -181,7 +190,7 @@ def plan_mask(
 
 
 def _write_outputs(
-    out_dir, mask, xy, labels, inferred_px, route, mission, fence, to_lonlat, georef, report, rover
+    out_dir, rows, xy, labels, inferred_px, route, mission, fence, to_lonlat, georef, report, rover
 ) -> None:
     """Everything into a temporary sibling folder, then one rename: readers never see half a plan."""
     start = time.perf_counter()
@@ -189,7 +198,7 @@ def _write_outputs(
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     stem = Path(report["input"]).stem
-    write_preview(tmp / "preview.png", render_preview(mask.rows, xy, labels, route, inferred_px))
+    write_preview(tmp / "preview.png", render_preview(rows, xy, labels, route, inferred_px))
     legs = [(leg.kind, leg.lane, leg.points_px) for leg in route.legs]
     if to_lonlat is not None:
         (tmp / f"{stem}.plan").write_text(files.dumps(files.plan_json(mission, fence, rover.lane_speed_m_s)))

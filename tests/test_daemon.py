@@ -18,7 +18,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import tifffile
 from test_daemon_harness import (
     DaemonProcess,
     build_silent_model,
@@ -155,7 +154,7 @@ def test_forty_masks_dropped_while_running(tmp_path, silent_model, field_cache):
     photo = (np.random.default_rng(3).random((200, 200)) * 255).astype(np.uint8)
     bad("photo.png", png_bytes(photo), "read", "not a two-level mask")
     rgb = tmp_path / "rgb.tif"
-    tifffile.imwrite(rgb, np.zeros((64, 64, 3), np.uint8), photometric="rgb")
+    assert cv2.imwrite(str(rgb), np.random.default_rng(4).integers(0, 256, (64, 64, 3), np.uint8))  # colours
     bad("orthophoto rgb.tif", rgb.read_bytes(), "read", "3 bands")
 
     # symlinks and a folder: refused, moved as they are (never followed)

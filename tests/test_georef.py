@@ -65,31 +65,46 @@ def test_integer_pixel_coordinates_are_pixel_centres():
         got, [[500_000.025, 4_999_999.975], [500_000.125, 4_999_999.925], [500_000, 5_000_000]]
     )
     assert np.allclose(map_to_pixel(georef, got), [[0, 0], [2, 1], [-0.5, -0.5]])
-    assert georef.pixel_size_m == pytest.approx(0.05) and not georef.is_rotated
+    assert georef.pixel_size == pytest.approx(0.05) and not georef.is_rotated
     assert georef.crs.to_epsg() == 32632
 
 
 def test_rotated_affine_round_trips_and_keeps_its_pixel_size():
     georef = Georef(_rotated(30.0), UTM32N)
     xy = _pixel_centres()
-    assert georef.is_rotated and georef.pixel_size_m == pytest.approx(0.045)
+    assert georef.is_rotated and georef.pixel_size == pytest.approx(0.045)
     assert np.abs(map_to_pixel(georef, pixel_to_map(georef, xy)) - xy).max() < 1e-6
     step = np.diff(pixel_to_map(georef, [[0, 0], [1, 0]]), axis=0)[0]
     assert np.degrees(np.arctan2(step[1], step[0])) == pytest.approx(30.0)
 
 
 @pytest.mark.parametrize(
-    ("crs", "words"),
-    [
-        ("EPSG:4326", "geographic (degrees)"),
-        ("EPSG:2263", "US survey foot"),
-        ("EPSG:4978", "not a projected"),
-    ],
+    ("crs", "kind"),
+    [("EPSG:4326", "geographic"), ("EPSG:2263", "projected"), ("EPSG:3857", "projected")],
+    ids=["degrees", "us-feet", "web-mercator"],
 )
-def test_a_crs_that_is_not_projected_metres_is_refused(crs, words):
-    with pytest.raises(GeorefError, match="projected CRS in metres such as UTM") as err:
+def test_any_map_crs_is_a_georeference(crs, kind):
+    # Planning needs ground metres; headland.edge.ground brings these there (test_ground.py).
+    georef = Georef(NORTH_UP, crs)
+    assert getattr(georef.crs, f"is_{kind}") and georef.crs.to_epsg() == int(crs.split(":")[1])
+
+
+@pytest.mark.parametrize(
+    "crs",
+    [
+        "EPSG:4978",
+        'ENGCRS["site grid",EDATUM["site"],CS[Cartesian,2],'
+        'AXIS["x",east,LENGTHUNIT["metre",1]],AXIS["y",north,LENGTHUNIT["metre",1]]]',
+    ],
+    ids=["geocentric", "local"],
+)
+def test_a_crs_that_is_not_a_map_crs_is_refused(crs):
+    with pytest.raises(GeorefError, match="is not a map CRS .neither projected nor geographic"):
         Georef(NORTH_UP, crs)
-    assert words in str(err.value)
+
+
+def test_a_compound_crs_gives_its_horizontal_part():
+    assert Georef(NORTH_UP, "EPSG:32632+5773").crs.to_epsg() == 32632
 
 
 def test_malformed_affines_and_crs_are_refused():
@@ -103,7 +118,7 @@ def test_malformed_affines_and_crs_are_refused():
 
 def test_a_mask_planned_from_its_gsd_has_metres_but_no_gnss():
     georef = Georef.from_gsd(0.04)
-    assert georef.crs is None and georef.pixel_size_m == pytest.approx(0.04)
+    assert georef.crs is None and georef.pixel_size == pytest.approx(0.04)
     assert np.allclose(
         pixel_to_map(georef, [[0, 0], [10, 0], [0, 10]]), [[0.02, -0.02], [0.42, -0.02], [0.02, -0.42]]
     )
@@ -177,7 +192,7 @@ def test_gdal_geotiff_gives_gdals_pixel_centres_and_wgs84_round_trips(rasterio, 
     lonlat = geo.pixel_to_lonlat(xy)
     lon, lat = gdal_transform(UTM32N, "EPSG:4326", map_xy[:, 0], map_xy[:, 1])
     assert np.abs(lonlat - np.column_stack([lon, lat])).max() < 1e-9  # degrees: about 0.1 mm
-    back_m = np.abs(geo.lonlat_to_pixel(lonlat) - xy).max() * mask.georef.pixel_size_m
+    back_m = np.abs(geo.lonlat_to_pixel(lonlat) - xy).max() * mask.georef.pixel_size
     assert back_m < 0.01
     assert np.abs(geo.lonlat_to_map(geo.map_to_lonlat(map_xy)) - map_xy).max() < 0.01
 
@@ -199,10 +214,8 @@ def test_pixel_is_point_geotiff_is_moved_to_the_corner_as_gdal_does(rasterio, tm
     ) as dst:
         dst.update_tags(AREA_OR_POINT="Point")
         dst.write(np.where(_field(), 0, 255).astype(np.uint8), 1)
-    import tifffile
-
-    with tifffile.TiffFile(path) as tif:
-        assert int(tif.pages[0].geotiff_tags["GTRasterTypeGeoKey"]) == 2  # the case under test
+    with rasterio.open(path) as src:
+        assert src.tags()["AREA_OR_POINT"] == "Point"  # the case under test
     georef = read_mask(path).georef
     assert np.abs(pixel_to_map(georef, _pixel_centres()) - _gdal_centres(rasterio, path)).max() < 1e-3
 
@@ -248,6 +261,14 @@ def test_our_geotiff_is_read_by_gdal(rasterio, tmp_path, affine):
     assert np.array_equal(back.rows, _field()) and back.georef == georef and back.polarity == "dark-rows"
 
 
-def test_write_geotiff_needs_an_epsg_crs(tmp_path):
-    with pytest.raises(GeorefError, match="EPSG-coded CRS"):
+def test_write_geotiff_needs_a_crs(tmp_path):
+    with pytest.raises(GeorefError, match="written with a map CRS; this georeference has none"):
         write_geotiff(tmp_path / "x.tif", _field(), Georef.from_gsd(0.05))
+
+
+def test_our_geotiff_keeps_a_crs_without_an_epsg_code(rasterio, tmp_path):
+    local_tm = "+proj=tmerc +lat_0=44.6 +lon_0=7.9 +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
+    georef = Georef((0.05, 0.0, 100.0, 0.0, -0.05, 200.0), local_tm)
+    write_geotiff(tmp_path / "local.tif", _field(), georef)
+    back = read_mask(tmp_path / "local.tif").georef
+    assert back.crs.to_epsg() is None and back.crs.equals(georef.crs, ignore_axis_order=True)

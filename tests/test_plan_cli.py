@@ -73,18 +73,17 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
     cases["one row"] = (tmp_path / "one-row.png", "lane")
     rasterio = pytest.importorskip("rasterio")
     with rasterio.open(
-        tmp_path / "degrees.tif",
+        tmp_path / "no-crs.tif",
         "w",
         driver="GTiff",
         width=800,
         height=800,
         count=1,
         dtype="uint8",
-        crs="EPSG:4326",
-        transform=rasterio.transform.from_origin(7.9, 44.6, 1e-6, 1e-6),
+        transform=rasterio.transform.from_origin(423_000.0, 4_941_500.0, 0.05, 0.05),
     ) as dst:
         dst.write(good, 1)
-    cases["geographic CRS"] = (tmp_path / "degrees.tif", "projected")
+    cases["geotransform without a CRS"] = (tmp_path / "no-crs.tif", "names no crs")
     return cases
 
 
