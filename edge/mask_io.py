@@ -165,15 +165,18 @@ def _read_gdal(path: Path, driver: str, kind: str, limits: MaskLimits) -> Pixels
                 georef = _gdal_georef(path, src)
                 values, valid = _grey(path, src)
     except RasterioError as err:
-        raise MaskError(path, f"corrupt or truncated {kind} (half-written?): {_gdal_reason(err)}") from None
+        raise MaskError(
+            path, f"corrupt or truncated {kind} (half-written?): {_gdal_reason(path, err)}"
+        ) from None
     return values, valid, georef
 
 
-def _gdal_reason(err: BaseException) -> str:
-    """GDAL's own words: the innermost error of the chain (rasterio wraps it in 'Read failed')."""
+def _gdal_reason(path: Path, err: BaseException) -> str:
+    """GDAL's own words: the innermost error of the chain (rasterio wraps it in 'Read failed'),
+    without the file name libtiff puts in front (the MaskError names the file already)."""
     reasons = []
     while err is not None:
-        reasons.append(" ".join(str(err).split()))
+        reasons.append(" ".join(str(err).split()).removeprefix(f"{path}: ").removeprefix(f"{path.name}: "))
         err = err.__cause__ or err.__context__
     return next((r for r in reversed(reasons) if r), "GDAL gives no reason")
 

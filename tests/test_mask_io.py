@@ -311,7 +311,7 @@ BAD_FILES = {
     ),
     "header-only.tif": (
         lambda tmp: _valid_geotiff(tmp)[:12],
-        r"corrupt or truncated TIFF \(half-written\?\): ",
+        r"corrupt or truncated TIFF \(half-written\?\): TIFFReadDirectory",
     ),
     "half.jpg": (
         lambda tmp: cv2.imencode(".jpg", np.where(_field(), 0, 255).astype(np.uint8))[1].tobytes()[:-300],
@@ -329,6 +329,7 @@ def test_bad_files_are_refused_with_the_file_and_the_reason(tmp_path, name):
         read_mask(path)
     assert isinstance(err.value, ValueError) and err.value.path == path
     assert str(err.value).startswith(str(path)) and "\n" not in str(err.value)
+    assert str(err.value).count(path.name) == 1  # GDAL's reason without the name libtiff adds
 
 
 def test_a_missing_file_and_a_folder_are_refused(tmp_path):
