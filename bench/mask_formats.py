@@ -4,7 +4,8 @@ model and compared with the original's plan (issue 17):
     python bench/mask_formats.py
 
 Per variant: lanes (matched to the original's), route length and its ratio, start offset, the CRS
-it was planned in, the affine fit's worst misfit and whether the pixels were resampled.
+it was planned in, the affine fit's worst misfit, whether the pixels were resampled, and the route
+checks that failed.
 """
 
 import json
@@ -29,20 +30,21 @@ def main() -> None:
         original = planned_field(out / "original")
         print(f"original: {len(original.lanes)} lanes, route {original.length_m:.1f} m")
         head = f"{'variant':26} {'lanes':>9} {'route m':>9} {'ratio':>7} {'start m':>8}"
-        print(f"{head}  planned in, fit misfit, resampled from")
+        print(f"{head}  planned in, fit misfit, resampled from; failed checks")
         for name in VARIANTS:
             path = write_variant(name, out / "in")
             try:
-                plan_mask(path, out / name, detect)
+                result = plan_mask(path, out / name, detect)
             except (PlanError, ValueError) as err:
                 print(f"{name:26} refused: {err}")
                 continue
             c = compare(original, planned_field(out / name))
             geo = json.loads((out / name / "report.json").read_text())["georeference"]
+            failed = ", ".join(k for k, check in result.route.checks.items() if not check.passed)
             print(
                 f"{name:26} {c.same_lanes:>3} of {c.lanes:<3} {c.length_m:>9.1f} {c.length_ratio:>7.3f} "
                 f"{c.start_offset_m:>8.2f}  {geo['planned_in']}, {geo['fit_residual_m'] * 1000:.1f} mm, "
-                f"{geo['resampled_from_px'] or 'no'}"
+                f"{geo['resampled_from_px'] or 'no'}; {failed or 'none'}"
             )
 
 
