@@ -36,6 +36,30 @@ def _implement(rover: RoverConfig, on: bool) -> list[MissionItem]:
     return []
 
 
+def _items_with_legs(
+    route: Route, to_lonlat: Callable[[np.ndarray], np.ndarray], rover: RoverConfig, home_lonlat=None
+) -> list[tuple[MissionItem, int]]:
+    """The mission items, each with the index of the route leg it belongs to (0 before the first)."""
+    alt = rover.altitude_m
+    start = to_lonlat(route.start_px[None])[0]
+    home = np.asarray(home_lonlat, float) if home_lonlat is not None else start
+    home_item = MissionItem(
+        Command.NAV_WAYPOINT, Frame.GLOBAL, lat=float(home[1]), lon=float(home[0]), alt=alt
+    )
+    items = [(home_item, 0), (_speed(rover.turn_speed_m_s), 0), (_waypoint(start, alt), 0)]
+    for index, leg in enumerate(route.legs):
+        points = to_lonlat(leg.points_px)
+        if leg.kind == "lane":
+            items.append((_speed(rover.lane_speed_m_s), index))
+            items += [(item, index) for item in _implement(rover, True)]
+            items += [(_waypoint(p, alt), index) for p in points[1:]]
+            items += [(item, index) for item in _implement(rover, False)]
+            items.append((_speed(rover.turn_speed_m_s), index))
+        else:  # its first point closes the leg before it
+            items += [(_waypoint(p, alt), index) for p in points[1:]]
+    return items
+
+
 def mission_items(
     route: Route, to_lonlat: Callable[[np.ndarray], np.ndarray], rover: RoverConfig, home_lonlat=None
 ) -> list[MissionItem]:
@@ -44,23 +68,15 @@ def mission_items(
     Lanes are driven at lane speed with the implement on; exits, turns and entries at turn speed
     with the implement off. Every route vertex is a NAV_WAYPOINT.
     """
-    alt = rover.altitude_m
-    start = to_lonlat(route.start_px[None])[0]
-    home = np.asarray(home_lonlat, float) if home_lonlat is not None else start
-    items = [MissionItem(Command.NAV_WAYPOINT, Frame.GLOBAL, lat=float(home[1]), lon=float(home[0]), alt=alt)]
-    items.append(_speed(rover.turn_speed_m_s))
-    items.append(_waypoint(start, alt))
-    for leg in route.legs:
-        points = to_lonlat(leg.points_px)
-        if leg.kind == "lane":
-            items.append(_speed(rover.lane_speed_m_s))
-            items += _implement(rover, True)
-            items += [_waypoint(p, alt) for p in points[1:]]
-            items += _implement(rover, False)
-            items.append(_speed(rover.turn_speed_m_s))
-        else:  # its first point closes the leg before it
-            items += [_waypoint(p, alt) for p in points[1:]]
-    return items
+    return [item for item, _ in _items_with_legs(route, to_lonlat, rover, home_lonlat)]
+
+
+def item_legs(
+    route: Route, to_lonlat: Callable[[np.ndarray], np.ndarray], rover: RoverConfig, home_lonlat=None
+) -> list[int]:
+    """Per mission item (by seq), the index of the route leg it belongs to: which leg the rover is
+    driving while MISSION_CURRENT names that item."""
+    return [leg for _, leg in _items_with_legs(route, to_lonlat, rover, home_lonlat)]
 
 
 def fence_items(fence_lonlat: np.ndarray) -> list[MissionItem]:

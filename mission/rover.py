@@ -42,15 +42,19 @@ class RoverConfig:
             raise ValueError(f"start must be home, nw, ne, sw or se, not {self.start!r}")
 
 
+def _read_toml(path: Path) -> dict:
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"{path}: cannot read the rover configuration ({err})") from None
+
+
 def load_rover_config(path: Path | None) -> RoverConfig:
     """The ``[rover]`` table of a TOML file (or the whole file); defaults for what it leaves out."""
     if path is None:
         return RoverConfig()
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ValueError(f"{path}: cannot read the rover configuration ({err})") from None
-    table = data.get("rover", data)
+    data = _read_toml(path)
+    table = data.get("rover", {k: v for k, v in data.items() if k != "autopilot"})
     known = {f.name for f in fields(RoverConfig)}
     unknown = set(table) - known
     if unknown:
@@ -59,3 +63,19 @@ def load_rover_config(path: Path | None) -> RoverConfig:
         return RoverConfig(**table)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{path}: {err}") from None
+
+
+def load_autopilot_params(path: Path | None) -> dict[str, float]:
+    """The ``[autopilot]`` table: autopilot parameters by their own names (``WP_RADIUS = 0.5``), which
+    ``headland upload`` sets on the vehicle and verifies by reading back. Empty without the table."""
+    if path is None:
+        return {}
+    table = _read_toml(path).get("autopilot", {})
+    params = {}
+    for name, value in table.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{path}: [autopilot] {name} must be a number, not {value!r}")
+        if not (name.isascii() and name.isupper() and 0 < len(name) <= 16):
+            raise ValueError(f"{path}: [autopilot] {name!r} is not an autopilot parameter name")
+        params[name] = float(value)
+    return params

@@ -12,6 +12,7 @@ import sys
 
 from headland.mission.mavlink.plan_reader import read_plan
 from headland.mission.mavlink.signing import load_signing_key
+from headland.mission.rover import RoverConfig, load_autopilot_params, load_rover_config
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 PROG = "headland upload"
@@ -35,6 +36,11 @@ def add_upload_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--signing-key", metavar="FILE",
         help="MAVLink 2 signing key: the 32-byte secret as 64 hex digits (openssl rand -hex 32)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rover", metavar="FILE",
+        help="rover TOML: its [rover] settings are what the autopilot's parameters are checked against "
+        "(warnings), its [autopilot] table is set on the vehicle and read back",
     )  # fmt: skip
     parser.add_argument("--source-system", type=int, default=255, help="our system id (default: 255)")
     parser.add_argument("--source-component", type=int, default=190, help="our component id (default: 190)")
@@ -78,6 +84,7 @@ def run_upload_command(args: argparse.Namespace) -> int:
     try:
         plan = read_plan(args.plan)
         key = load_signing_key(args.signing_key) if args.signing_key else None
+        rover, wanted = load_rover_config(args.rover), load_autopilot_params(args.rover)
         bars = _ProgressBars()
         try:
             result = upload(
@@ -89,11 +96,32 @@ def run_upload_command(args: argparse.Namespace) -> int:
             )  # fmt: skip
         finally:
             bars.close()
-    except ValueError as err:  # PlanError, SigningKeyError, ConnectionStringError, unsendable items
+    except ValueError as err:  # PlanError, SigningKeyError, rover file, ConnectionStringError, bad items
         print(f"{PROG}: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if not result.ok:
         print(f"{PROG}: {result.message}", file=sys.stderr)
         return EXIT_FAILED
     print(result.message)
+    return _fit_autopilot(args, key, rover, wanted)
+
+
+def _fit_autopilot(args: argparse.Namespace, key: bytes | None, rover: RoverConfig, wanted: dict) -> int:
+    """After the upload: set the rover file's [autopilot] table and warn where parameters misfit."""
+    from headland.mission.mavlink.link import LinkError, VehicleLink
+    from headland.mission.mavlink.params import ParamError, fit_autopilot
+
+    try:
+        with VehicleLink(
+            args.to, source_system=args.source_system, source_component=args.source_component, signing_key=key
+        ) as link:
+            link.wait_heartbeat(args.heartbeat_timeout, args.target_system, args.target_component)
+            changes, warnings = fit_autopilot(link, rover, wanted, fence=args.fence)
+    except (LinkError, ParamError) as err:
+        print(f"{PROG}: autopilot parameters: {err}", file=sys.stderr)
+        return EXIT_FAILED
+    for line in changes:
+        print(f"set {line} (read back)")
+    for line in warnings:
+        print(f"{PROG}: warning: {line}", file=sys.stderr)
     return EXIT_OK
