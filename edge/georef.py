@@ -117,6 +117,15 @@ def _linear(georef: Georef) -> tuple[np.ndarray, np.ndarray]:
     return np.array([[a, b], [d, e]]), np.array([c, f])
 
 
+def resampled(georef: Georef, from_shape: tuple[int, int], to_shape: tuple[int, int]) -> Georef:
+    """The Georef of the same extent on a grid of ``to_shape`` (height, width) pixels instead of
+    ``from_shape``: each new pixel covers (W / w) x (H / h) old ones, as GDAL's decimated reads do."""
+    (height, width), (new_height, new_width) = from_shape, to_shape
+    sx, sy = width / new_width, height / new_height
+    a, b, c, d, e, f = georef.affine
+    return Georef((a * sx, b * sy, c, d * sx, e * sy, f), georef.crs)
+
+
 def pixel_to_map(georef: Georef, xy_px: Any) -> np.ndarray:
     """(N, 2) map x, y (map units) of pixel coordinates x = col, y = row (integers = pixel centres)."""
     matrix, origin = _linear(georef)

@@ -47,7 +47,7 @@ _FIT_GRID = 9  # points a side of the grid the affine is fitted on
 class GroundMask:
     """A mask ready to plan: pixels square on the ground, their size, and how they were obtained."""
 
-    rows: np.ndarray  # bool (H, W), True = crop row; resampled when the file's pixels are not square
+    rows: np.ndarray  # bool (H, W), True = crop row (or a float share); resampled when not square
     georef: Georef  # these pixels -> the file's own CRS: GNSS output converts from here, exactly
     m_per_px: float  # ground metres per pixel step, along rows and columns alike
     planned_in: str  # the metric frame: "EPSG:32632" (the field's UTM zone), or the --gsd local frame
@@ -77,6 +77,16 @@ def on_the_ground(rows: np.ndarray, georef: Georef, max_pixels: int) -> GroundMa
         return GroundMask(rows, georef, m_per_px, planned_in, residual, None)
     square_rows, square_georef = _square_pixels(rows, georef, linear, max_pixels)
     return GroundMask(square_rows, square_georef, float(steps[1]), planned_in, residual, (shape[1], shape[0]))
+
+
+def ground_pixel_m(georef: Georef, shape: tuple[int, int]) -> float:
+    """The ground metres per pixel that :func:`on_the_ground` plans a mask of ``shape`` (height,
+    width) with ``georef`` at: the mean step when its pixels are square, else the finest step."""
+    linear = _linear(georef) if georef.crs is None else _fit_to_utm(georef, shape)[0]
+    steps = np.linalg.svd(linear, compute_uv=False)
+    if steps[0] / steps[1] - 1 <= MAX_ANISOTROPY:
+        return float(np.linalg.norm(linear, axis=0).mean())
+    return float(steps[1])
 
 
 def _linear(georef: Georef) -> np.ndarray:
@@ -136,7 +146,7 @@ def _square_pixels(
     offset = stretch @ (0.5 + low) - 0.5
     flip = np.array([[0, 1], [1, 0]])
     square = ndimage.affine_transform(
-        rows.astype(np.uint8),
+        rows.astype(np.uint8 if rows.dtype == bool else np.float32),
         flip @ stretch @ flip,
         offset=flip @ offset,
         output_shape=(new_height, new_width),
@@ -147,4 +157,5 @@ def _square_pixels(
     file_linear = _linear(georef)
     a, b, d, e = (file_linear @ stretch).ravel()
     c, f = file_linear @ stretch @ low + np.array(georef.affine)[[2, 5]]
-    return square.astype(bool), Georef((a, b, c, d, e, f), georef.crs)
+    square = square.astype(bool) if rows.dtype == bool else square  # a share of rows stays a share
+    return square, Georef((a, b, c, d, e, f), georef.crs)

@@ -24,6 +24,13 @@ Masks arrive from other machines, perhaps half-written, huge, or not masks at al
 the pixel count and the bands (from the header) are checked before any pixel is decoded, and every
 failure is a :class:`MaskError` naming the file and saying what is wrong, on one line.
 
+Drone masks have pixels of 1-3 cm: a 10 ha block is 16,000 x 16,000 px. Such a file is read
+decimated (``read_mask(..., shape=(h, w))``): GDAL averages the file's pixels (or its overviews)
+block by block into the smaller grid, so the full-size raster is never held in memory; the result
+carries the share of each pixel that is crop row and the Georef of the smaller grid (same extent,
+so every position keeps its place on the ground). :func:`read_header` gives the size and
+georeference without decoding any pixel.
+
 A mask has two levels, split at the midpoint of its value range. Which one is the crop rows is set
 (``dark-rows``, ``light-rows``) or detected (``auto``): rows are the smaller part of a field.
 """
@@ -31,16 +38,19 @@ A mask has two levels, split at the midpoint of its value range. Which one is th
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import rasterio
-from rasterio.enums import ColorInterp, MaskFlags
+from rasterio.enums import ColorInterp, MaskFlags, Resampling
 from rasterio.errors import NotGeoreferencedWarning, RasterioError
+from rasterio.windows import Window
 
-from headland.edge.georef import Georef, GeorefError, read_sidecar, read_world_file
+from headland.edge.georef import Georef, GeorefError, read_sidecar, read_world_file, resampled
 
 Polarity = Literal["auto", "dark-rows", "light-rows"]
 POLARITIES = ("auto", "dark-rows", "light-rows")
@@ -50,6 +60,12 @@ NEAR_LEVEL = 0.25  # of the value range, from the darkest or from the lightest v
 MIN_TWO_LEVEL_SHARE = 0.97  # of the pixels, near one of the two levels
 # Crop rows cover well under half of a field (2-6 % of the labelled masks): near half, "auto" can't tell.
 MAX_ROW_SHARE_AUTO = 0.45
+# A decimated read averages the levels: a pixel is row when rows cover at least this share of it
+# (area-preserving: a row's edges stay where they are on the ground).
+ROW_SHARE = 0.5
+# The two levels of a decimated read are checked on the file's own values in a grid of windows.
+_SAMPLE_WINDOWS = 4  # a side
+_SAMPLE_PX = 256  # window side, file pixels
 # Grey saved as RGB: equal bands, but JPEG rounds each band on its own (a level or two).
 EQUAL_BANDS = 0.02  # of the value range
 MAX_BANDS = 4  # RGBA; more is a multispectral image, refused from the header
@@ -72,6 +88,9 @@ _GDAL_OPTIONS = {
     "GDAL_PAM_ENABLED": "NO",  # and writes no .aux.xml beside it
     # A cut-off JPEG is otherwise decoded with grey filling the missing part, and only a warning.
     "GDAL_ERROR_ON_LIBJPEG_WARNING": "TRUE",
+    # Decoded blocks GDAL keeps (MB): by default 5 % of the memory, 325 MB in a decimated read of a
+    # 16,000 x 16,000 mask; the blocks are read once each.
+    "GDAL_CACHEMAX": 64,
 }
 
 
@@ -93,7 +112,12 @@ class MaskLimits:
     """What a mask file may cost before it is decoded: a companion computer has little memory."""
 
     max_file_bytes: int = 512 * 2**20
-    max_pixels: int = 100_000_000  # 10,000 x 10,000 px, 25 ha at 5 cm/px; 100 MB as bool
+    # The file's pixels, from the header: 20,000 x 20,000 px, 10 ha at 1.6 cm/px. Only a decimated
+    # read goes that far: GDAL decodes the file block by block.
+    max_pixels: int = 400_000_000
+    # Pixels decoded into one array: a full-size read, or the grid a decimated read makes (5,000 x
+    # 5,000 px, a 70 ha block at 0.15 m/px: the planner's working resolution).
+    max_plan_pixels: int = 25_000_000
 
 
 DEFAULT_LIMITS = MaskLimits()
@@ -104,29 +128,74 @@ class Mask:
     """A crop-row mask read from a file."""
 
     rows: np.ndarray  # bool (H, W), True = crop row
-    georef: Georef | None  # None: the file has no georeference
+    georef: Georef | None  # None: the file has no georeference (of the grid of ``rows``)
     source: Path
     polarity: str  # "dark-rows" or "light-rows": what the file turned out (or was said) to be
+    file_shape: tuple[int, int] = (0, 0)  # the file's (height, width) px; rows.shape unless decimated
+    # Decimated reads: float32 (H, W), the share of each pixel that is crop row (0 outside the field).
+    row_share: np.ndarray | None = None
+
+    @property
+    def decimated(self) -> bool:
+        return self.row_share is not None
 
 
-def read_mask(path: str | Path, limits: MaskLimits = DEFAULT_LIMITS, polarity: Polarity = "auto") -> Mask:
+@dataclass(frozen=True)
+class MaskHeader:
+    """What a mask file's header says: its size and georeference (no pixel decoded)."""
+
+    width: int
+    height: int
+    georef: Georef | None
+    source: Path
+
+
+def read_header(path: str | Path, limits: MaskLimits = DEFAULT_LIMITS) -> MaskHeader:
+    """The size and georeference of the mask file ``path``, checked as :func:`read_mask` checks them
+    before decoding; no pixel is decoded."""
+    path = Path(path)
+    try:
+        driver, kind = _sniff(path, limits)
+        with _opened(path, driver, kind) as src:
+            _check_header(path, src, limits)
+            georef, width, height = _gdal_georef(path, src), src.width, src.height
+        if georef is None:
+            georef = _sidecar_georef(path)
+    except OSError as err:
+        raise MaskError(path, f"cannot read the file ({err.strerror or err})") from None
+    return MaskHeader(width, height, georef, path)
+
+
+def read_mask(
+    path: str | Path,
+    limits: MaskLimits = DEFAULT_LIMITS,
+    polarity: Polarity = "auto",
+    shape: tuple[int, int] | None = None,
+) -> Mask:
     """Read the mask file ``path``; raises :class:`MaskError` with the reason when it can't be used.
 
     ``limits`` are checked before any pixel is decoded; ``polarity`` says which level is the crop
-    rows, or "auto" to take the smaller part.
+    rows, or "auto" to take the smaller part. ``shape`` (height, width), smaller than the file's,
+    reads it decimated: each pixel of the result is the average of the file's pixels it covers, a
+    row where rows cover :data:`ROW_SHARE` of it; ``georef`` is then that of the smaller grid.
     """
     if polarity not in POLARITIES:
         raise ValueError(f"polarity must be one of {', '.join(POLARITIES)}, not {polarity!r}")
     path = Path(path)
     try:
         driver, kind = _sniff(path, limits)
-        values, valid, georef = _read_gdal(path, driver, kind, limits)
+        values, valid, georef, file_shape, sample = _read_gdal(path, driver, kind, limits, shape)
         if georef is None:
             georef = _sidecar_georef(path)
     except OSError as err:
         raise MaskError(path, f"cannot read the file ({err.strerror or err})") from None
-    rows, found = _rows(path, values, valid, polarity)
-    return Mask(rows, georef, path, found)
+    if sample is None:
+        rows, found = _rows(path, values, valid, polarity)
+        return Mask(rows, georef, path, found, file_shape)
+    share, found = _row_share(path, values, valid, sample, polarity)
+    if georef is not None:
+        georef = resampled(georef, file_shape, share.shape)
+    return Mask(share >= ROW_SHARE, georef, path, found, file_shape, share)
 
 
 def _sniff(path: Path, limits: MaskLimits) -> tuple[str, str]:
@@ -152,23 +221,47 @@ def _sniff(path: Path, limits: MaskLimits) -> tuple[str, str]:
     return found
 
 
-PixelsAndGeoref = tuple[np.ndarray, np.ndarray | None, Georef | None]
+Sample = tuple[np.ndarray, np.ndarray | None]  # the file's own values in windows, and their field
+PixelsAndGeoref = tuple[np.ndarray, np.ndarray | None, Georef | None, tuple[int, int], Sample | None]
 
 
-def _read_gdal(path: Path, driver: str, kind: str, limits: MaskLimits) -> PixelsAndGeoref:
-    """One grey band, the field's pixels (None: all of them) and the file's own georeference."""
+@contextmanager
+def _opened(path: Path, driver: str, kind: str) -> Iterator[rasterio.DatasetReader]:
+    """The file opened by GDAL with our options; GDAL's errors as a MaskError naming the reason."""
     try:
         with rasterio.Env(**_GDAL_OPTIONS), warnings.catch_warnings():
             warnings.simplefilter("ignore", NotGeoreferencedWarning)  # a plain PNG is told by None below
             with rasterio.open(path, driver=driver) as src:
-                _check_header(path, src, limits)
-                georef = _gdal_georef(path, src)
-                values, valid = _grey(path, src)
+                yield src
     except RasterioError as err:
         raise MaskError(
             path, f"corrupt or truncated {kind} (half-written?): {_gdal_reason(path, err)}"
         ) from None
-    return values, valid, georef
+
+
+def _read_gdal(
+    path: Path, driver: str, kind: str, limits: MaskLimits, shape: tuple[int, int] | None
+) -> PixelsAndGeoref:
+    """One grey band (on ``shape``, averaged, when smaller than the file), the field's pixels (None:
+    all of them), the file's own georeference and (height, width), and for a decimated read the
+    sample of the file's own values its levels are checked on."""
+    with _opened(path, driver, kind) as src:
+        _check_header(path, src, limits)
+        file_shape = (src.height, src.width)
+        if shape is not None and tuple(shape) == file_shape:
+            shape = None
+        decoded = file_shape if shape is None else tuple(shape)
+        if decoded[0] * decoded[1] > limits.max_plan_pixels:
+            raise MaskError(
+                path,
+                f"too many pixels to decode: {decoded[1]} x {decoded[0]} = {decoded[0] * decoded[1]:,}, the "
+                f"limit is {limits.max_plan_pixels:,} (read it decimated, or raise max_plan_pixels)",
+            )
+        if shape is not None and (shape[0] > file_shape[0] or shape[1] > file_shape[1] or min(shape) < 1):
+            raise ValueError(f"a decimated grid is smaller than the file's {file_shape}, not {shape}")
+        georef = _gdal_georef(path, src)
+        values, valid, sample = _grey(path, src, shape)
+    return values, valid, georef, file_shape, sample
 
 
 def _gdal_reason(path: Path, err: BaseException) -> str:
@@ -215,8 +308,11 @@ def _gdal_georef(path: Path, src: rasterio.DatasetReader) -> Georef | None:
         raise MaskError(path, str(err)) from None
 
 
-def _grey(path: Path, src: rasterio.DatasetReader) -> tuple[np.ndarray, np.ndarray | None]:
-    """The mask's one band of values, and the field's pixels from alpha / nodata / GDAL's mask band."""
+def _grey(
+    path: Path, src: rasterio.DatasetReader, shape: tuple[int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray | None, Sample | None]:
+    """The mask's one band of values, and the field's pixels from alpha / nodata / GDAL's mask band;
+    on ``shape`` (averaged) with a full-resolution sample when ``shape`` is given."""
     colour = [i for i, c in enumerate(src.colorinterp, 1) if c != ColorInterp.alpha]
     if not colour or src.count - len(colour) > 1:
         names = ", ".join(c.name for c in src.colorinterp)
@@ -225,18 +321,62 @@ def _grey(path: Path, src: rasterio.DatasetReader) -> tuple[np.ndarray, np.ndarr
     # GDAL folds alpha, nodata and an internal mask band into one mask (0 = not field, 255 = field;
     # between them, partly transparent alpha: field when mostly opaque).
     all_valid = MaskFlags.all_valid in src.mask_flag_enums[first - 1]
+    palette = src.colorinterp[first - 1] == ColorInterp.palette
+    if shape is not None:
+        return _grey_decimated(path, src, colour, all_valid, palette, shape)
     valid = None if all_valid else src.read_masks(first) >= 128
     values = _band(src, first)
-    if src.colorinterp[first - 1] == ColorInterp.palette:
+    if palette:
         values = _palette_grey(src, first)[values]
     for other in colour[1:]:
         _check_equal(path, src, values, _band(src, other), valid)
-    return values, valid
+    return values, valid, None
 
 
-def _band(src: rasterio.DatasetReader, index: int) -> np.ndarray:
-    """Band ``index`` at full resolution: the one place the pixels are decoded."""
-    return src.read(index)
+def _grey_decimated(
+    path: Path, src: rasterio.DatasetReader, colour: list[int], all_valid: bool, palette: bool, shape
+) -> tuple[np.ndarray, np.ndarray | None, Sample]:
+    """The first colour band averaged onto ``shape`` (GDAL reads the file, or an overview at least as
+    fine, block by block), the field on ``shape``, and the file's own values in a grid of windows:
+    the bands' equality and the two levels are checked there, averaging blurs both."""
+    first = colour[0]
+    windows = _sample_windows(src.height, src.width)
+    sample_values = [_band(src, first, window=w) for w in windows]
+    sample_valid = None if all_valid else [src.read_masks(first, window=w) >= 128 for w in windows]
+    if palette:
+        grey = _palette_grey(src, first)
+        sample_values = [grey[v] for v in sample_values]
+    for other in colour[1:]:
+        for k, w in enumerate(windows):
+            valid_k = None if sample_valid is None else sample_valid[k]
+            _check_equal(path, src, sample_values[k], _band(src, other, window=w), valid_k)
+    if palette:  # palette indices do not average: the nearest pixel's colour
+        values = _palette_grey(src, first)[_band(src, first, out_shape=shape, resampling=Resampling.nearest)]
+    else:
+        values = _band(src, first, out_shape=shape, resampling=Resampling.average, out_dtype="float32")
+    valid = None
+    if not all_valid:
+        valid = src.read_masks(first, out_shape=shape, resampling=Resampling.average) >= 128
+    sample = (
+        np.concatenate([v.ravel() for v in sample_values]),
+        None if sample_valid is None else np.concatenate([v.ravel() for v in sample_valid]),
+    )
+    return values, valid, sample
+
+
+def _sample_windows(height: int, width: int) -> list[Window]:
+    """A grid of windows spread over the file, at most _SAMPLE_PX a side each."""
+    h, w = min(_SAMPLE_PX, height), min(_SAMPLE_PX, width)
+    tops = np.linspace(0, height - h, _SAMPLE_WINDOWS).round().astype(int)
+    lefts = np.linspace(0, width - w, _SAMPLE_WINDOWS).round().astype(int)
+    spots = sorted({(int(t), int(left)) for t in tops for left in lefts})
+    return [Window(left, top, w, h) for top, left in spots]
+
+
+def _band(src: rasterio.DatasetReader, index: int, **read) -> np.ndarray:
+    """Band ``index`` (at full resolution, or a window, or decimated by ``read``'s out_shape): the
+    one place the pixels are decoded."""
+    return src.read(index, **read)
 
 
 def _palette_grey(src: rasterio.DatasetReader, index: int) -> np.ndarray:
@@ -327,3 +467,44 @@ def _rows(
     if valid is not None:
         rows &= valid
     return rows, polarity
+
+
+def _row_share(
+    path: Path, values: np.ndarray, valid: np.ndarray | None, sample: Sample, polarity: Polarity
+) -> tuple[np.ndarray, str]:
+    """The share of each pixel of a decimated read that is crop row (0 outside the field), and the
+    polarity that found them: :func:`_rows` for averaged values, the levels checked on ``sample``."""
+    finite = np.isfinite(values)
+    valid = finite if valid is None else valid & finite
+    field = values[valid]
+    if field.size == 0:
+        raise MaskError(path, "no crop rows: every pixel is nodata or transparent (not field)")
+    sample_values, sample_valid = sample
+    own = sample_values if sample_valid is None else sample_values[sample_valid]
+    own = own[np.isfinite(own)] if own.dtype.kind == "f" else own
+    low, high = float(field.min()), float(field.max())
+    if own.size:
+        low, high = min(low, float(own.min())), max(high, float(own.max()))
+    if low == high:
+        raise MaskError(path, f"no crop rows: every pixel has the value {low:g}")
+    span = high - low
+    near = np.count_nonzero((own <= low + NEAR_LEVEL * span) | (own >= high - NEAR_LEVEL * span))
+    if own.size and near < MIN_TWO_LEVEL_SHARE * own.size:
+        raise MaskError(
+            path,
+            f"not a two-level mask: only {near / own.size:.0%} of the pixels lie near its darkest "
+            f"({low:g}) or lightest ({high:g}) value (a photo, or a soft probability map? threshold it)",
+        )
+    dark = np.clip((high - values) / span, 0.0, 1.0).astype(np.float32)  # share at the dark level
+    dark_share = float(dark[valid].mean())
+    if polarity == "auto":
+        if MAX_ROW_SHARE_AUTO < dark_share < 1 - MAX_ROW_SHARE_AUTO:
+            raise MaskError(
+                path,
+                f"cannot tell crop rows from ground: {dark_share:.0%} of the pixels are dark and "
+                f"{1 - dark_share:.0%} light (rows should be the smaller part); set the polarity",
+            )
+        polarity = "dark-rows" if dark_share < 0.5 else "light-rows"
+    share = dark if polarity == "dark-rows" else np.subtract(1.0, dark, out=dark)
+    share[~valid] = 0.0
+    return share, polarity

@@ -1,9 +1,14 @@
 """The main job: one mask file -> the mission files of its field, checked, in one output folder.
 
-Stages (each timed in report.json): read the mask and its georeference and bring it to ground
-metres (:mod:`headland.edge.ground`), bring it to the trained scale, find and cluster the
-waypoints, pair them into lanes, plan the route, convert it to WGS84, build the mission and fence
-items, write the files. The folder appears whole or not at all.
+Stages (each timed in report.json): read the mask and its georeference at the field's working
+resolution (:mod:`headland.edge.working`: decimated when the file's pixels are much finer than the
+rows need) and bring it to ground metres (:mod:`headland.edge.ground`), bring it to the trained
+scale, find and cluster the waypoints, pair them into lanes, plan the route, convert it to WGS84,
+build the mission and fence items, write the files. The folder appears whole or not at all.
+
+Every pixel coordinate of the plan (the preview, ``row_spacing.px``) is on the working grid;
+``report.json`` ``working_resolution`` says which it is. Map and GNSS output convert from the
+working grid's Georef, the file's with larger steps: no position is rounded to a working pixel.
 """
 
 from __future__ import annotations
@@ -19,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from headland.edge.georef import Georef, GeorefError, GeoTransformer, pixel_to_map
-from headland.edge.ground import on_the_ground
 from headland.edge.inference import WaypointModel
-from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_mask
+from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_header
 from headland.edge.scale import prepare
+from headland.edge.working import WorkingResolutionError, read_working
 from headland.mission import files
 from headland.mission.lanes import find_lanes
 from headland.mission.mission_items import fence_items, mission_items
@@ -61,7 +66,21 @@ def _stage(timings: dict, name: str):
     timings[name] = round(time.perf_counter() - start, 4)
 
 
-Detector = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+# Waypoints (x, y px, in the pixels of the rows it is given) and headland labels of a mask. A
+# detector with ``in_file_pixels = True`` gives them in the mask FILE's pixels instead (surveyed lane
+# ends, see :func:`surveyed`): it is called ``detect(rows, file_shape=(height, width))`` and its
+# waypoints are mapped onto the working grid.
+Detector = Callable[..., tuple[np.ndarray, np.ndarray]]
+
+
+def surveyed(xy_file_px: np.ndarray, labels: np.ndarray) -> Detector:
+    """A detector that gives these waypoints, known in the mask file's pixels, at any working grid."""
+
+    def detect(_rows: np.ndarray, file_shape: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        return np.asarray(xy_file_px, float).copy(), np.asarray(labels).copy()
+
+    detect.in_file_pixels = True
+    return detect
 
 
 def model_detector(model: WaypointModel) -> Detector:
@@ -89,8 +108,8 @@ def plan_mask(
     mask_path, out_dir = Path(mask_path), Path(out_dir)
     timings: dict[str, float] = {}
     with _stage(timings, "read_mask"):
-        mask = read_mask(mask_path, limits)
-        georef = mask.georef
+        header = read_header(mask_path, limits)
+        georef = header.georef
         if georef is None:
             if gsd_m is None:
                 raise PlanError(
@@ -99,13 +118,20 @@ def plan_mask(
                 )
             georef = Georef.from_gsd(gsd_m)
         try:
-            ground = on_the_ground(mask.rows, georef, limits.max_pixels)
+            working = read_working(mask_path, header, georef, rover, limits)
         except GeorefError as err:
             raise PlanError(f"{mask_path}: {err}") from None
+        except WorkingResolutionError as err:
+            raise PlanError(f"{mask_path}: too large to plan: {err}") from None
+    ground = working.ground
     rows, georef, m_per_px = ground.rows, ground.georef, ground.m_per_px
 
     with _stage(timings, "waypoints"):
-        xy, labels = detect(rows)
+        if getattr(detect, "in_file_pixels", False):
+            xy, labels = detect(rows, file_shape=working.file_shape)
+            xy = working.to_working(xy) if len(xy) else np.zeros((0, 2))
+        else:
+            xy, labels = detect(rows)
     if len(xy) > MAX_WAYPOINTS:
         raise PlanError(
             f"{mask_path}: {len(xy)} waypoints found, more than {MAX_WAYPOINTS}: "
@@ -141,11 +167,13 @@ def plan_mask(
         "georeference": {
             "crs": georef.crs.to_string() if geodetic else None,  # GNSS output converts from here
             "planned_in": ground.planned_in,  # the metric frame of every length
-            "pixel_size_m": m_per_px,
+            "pixel_size_m": working.file_m_per_px,  # the file's pixels on the ground
             "fit_residual_m": round(ground.fit_residual_m, 4),
-            "resampled_from_px": ground.resampled_from,  # the file's (width, height), or None
+            # the file's (width, height) when planned on other pixels (decimated, made square), or None
+            "resampled_from_px": _resampled_from(working),
             "gnss_output": geodetic,
         },
+        "working_resolution": working.report(),  # the grid of every "px" below, and why
         "row_spacing": {"px": pairing.spacing_px, "m": pairing.spacing_px * m_per_px},
         "counts": {
             "waypoints": len(xy),
@@ -187,6 +215,12 @@ def plan_mask(
     )
     timings["write"] = report["timings_s"]["write"]
     return PlanResult(out_dir, route, report, timings)
+
+
+def _resampled_from(working) -> list[int] | None:
+    if working.ground.rows.shape == working.file_shape and working.ground.resampled_from is None:
+        return None
+    return [working.file_shape[1], working.file_shape[0]]
 
 
 def _write_outputs(

@@ -1,7 +1,9 @@
 """The bundled example re-written by GDAL (rasterio) the ways GIS and photogrammetry tools write
-GeoTIFFs, and a comparison of a variant's plan with the original's (issue 17).
+GeoTIFFs (issue 17) and at other pixel sizes (issue 18), and a comparison of a variant's plan with
+the original's.
 
-Used by tests/test_mask_variants.py (the thresholds) and bench/mask_formats.py (the table).
+Used by tests/test_mask_variants.py, tests/test_working_resolution.py (the thresholds) and
+bench/mask_formats.py, bench/resolution.py (the tables).
 """
 
 from __future__ import annotations
@@ -11,17 +13,20 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import rasterio
 import rasterio.shutil
 from pyproj import Transformer
 from rasterio.enums import ColorInterp, Resampling
 from rasterio.warp import calculate_default_transform, reproject
+from rasterio.windows import Window
 
 from headland.edge.ground import utm_zone
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "vineyard.tif"
 WARP_NODATA = 128  # neither of the mask's levels (0 rows, 255 ground)
+_STRIP_PX = 512  # rows written at a time by write_scaled
 ALPHA_FRAME_PX = 40  # grey + alpha: a frame this wide is transparent (the example has no rows there)
 
 
@@ -115,6 +120,36 @@ def write_variant(name: str, folder: Path, src: Path = EXAMPLE) -> Path:
     """The example written as variant ``name`` into ``folder``; returns the mask's path."""
     folder.mkdir(parents=True, exist_ok=True)
     return VARIANTS[name](src, folder / f"{name}.tif")
+
+
+def write_scaled(scale: float, out: Path, src: Path = EXAMPLE) -> Path:
+    """The example with pixels ``scale`` times finer (> 1: repeated) or coarser (< 1: averaged)."""
+    with rasterio.open(src) as s:
+        grey, transform, crs = s.read(1), s.transform, s.crs
+    rows = grey < 128
+    height, width = rows.shape
+    new_w, new_h = round(width * scale), round(height * scale)
+    step_x, step_y = width / new_w, height / new_h
+    profile = dict(
+        driver="GTiff", width=new_w, height=new_h, count=1, dtype="uint8", crs=crs, tiled=True,
+        blockxsize=512, blockysize=512, compress="deflate", bigtiff="if_safer",
+        transform=rasterio.Affine(transform.a * step_x, 0, transform.c, 0, transform.e * step_y, transform.f),
+    )  # fmt: skip
+    coarse = None
+    if new_w <= width:
+        share = cv2.resize(rows.astype(np.float32), (new_w, new_h), interpolation=cv2.INTER_AREA)
+        coarse = np.where(share >= 0.5, 0, 255).astype(np.uint8)
+    with rasterio.open(out, "w", **profile) as dst:
+        for top in range(0, new_h, _STRIP_PX):
+            h = min(_STRIP_PX, new_h - top)
+            if coarse is not None:
+                strip = coarse[top : top + h]
+            else:  # file pixel (r, c) repeats the example's (r * step_y, c * step_x): r // k for k x
+                source = (np.arange(top, top + h) * step_y + 1e-9).astype(int)
+                cols = (np.arange(new_w) * step_x + 1e-9).astype(int)
+                strip = grey[np.ix_(source, cols)]
+            dst.write(strip, 1, window=Window(0, top, new_w, h))
+    return out
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,8 @@ def test_example_config_reads_as_documented():
     assert config.folders.status == Path("/var/lib/headland/status.json")
     assert config.model == DEFAULT_MODEL and config.waypoints_csv is None
     assert config.watch == "auto" and config.max_attempts == 3
-    assert config.limits.max_pixels == 25_000_000
+    assert config.limits.max_pixels == 400_000_000  # a 16,000 x 16,000 px drone mask is accepted
+    assert config.limits.max_plan_pixels == 25_000_000
     assert config.upload is not None and config.upload.to == "/dev/ttyACM0,115200" and config.upload.fence
 
 

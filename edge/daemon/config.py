@@ -156,6 +156,7 @@ def load_config(path: str | Path) -> DaemonConfig:
     limits = MaskLimits(
         lim.get("max_file_bytes", int, DEFAULT_LIMITS.max_file_bytes, minimum=1),
         lim.get("max_pixels", int, DEFAULT_LIMITS.max_pixels, minimum=1),
+        lim.get("max_plan_pixels", int, DEFAULT_LIMITS.max_plan_pixels, minimum=1),
     )
     lim.done()
     rover = _rover(_Table(tables["rover"], "rover", source, problems))

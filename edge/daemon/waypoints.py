@@ -3,7 +3,8 @@
 A farm that has surveyed the lane ends of a block (RTK walk, or labelled masks) keeps them in a
 ``waypoints.csv`` in the shared/data format (``N_img,x_wp,y_wp,class``: mask file stem, column, row
 px, headland 0 / 1). A mask whose stem is in that file is planned from those waypoints instead of
-running the network; any other mask goes through the model, when one is configured. The CSV is read
+running the network; any other mask goes through the model, when one is configured. The CSV's
+pixels are the mask file's, whatever grid the field is planned on. The CSV is read
 again whenever it changes, so a newly surveyed field can be added while the daemon runs.
 """
 
@@ -85,8 +86,11 @@ def _unavailable(reason: str) -> Detector:
 
 
 def _replay(stem: str, xy: np.ndarray, labels: np.ndarray) -> Detector:
-    def detect(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        h, w = rows.shape
+    """Surveyed waypoints are in the mask file's pixels: the planner maps them onto the grid it plans
+    on (a drone mask is planned decimated, a mask in degrees made square)."""
+
+    def detect(rows: np.ndarray, file_shape: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        h, w = rows.shape if file_shape is None else file_shape
         outside = (xy[:, 0] < 0) | (xy[:, 0] > w - 1) | (xy[:, 1] < 0) | (xy[:, 1] > h - 1)
         if outside.any():
             raise WaypointsUnavailable(
@@ -95,4 +99,5 @@ def _replay(stem: str, xy: np.ndarray, labels: np.ndarray) -> Detector:
             )
         return xy.copy(), labels.copy()
 
+    detect.in_file_pixels = True  # see headland.edge.plan.Detector
     return detect
