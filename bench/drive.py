@@ -19,6 +19,7 @@ from headland.edge.georef import GeoTransformer
 from headland.edge.inference import WaypointModel
 from headland.edge.mask_io import read_mask
 from headland.edge.plan import DEFAULT_MODEL, model_detector, plan_mask
+from headland.mission.autopilot import recommended_params
 from headland.mission.mavlink.testing.ardupilot import unavailable_reason
 from headland.mission.mavlink.testing.drive import drive_route
 from headland.mission.rover import load_autopilot_params, load_rover_config
@@ -35,7 +36,9 @@ def _assignment(text: str) -> tuple[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mask", type=Path, default=EXAMPLE)
-    parser.add_argument("--rover", type=Path, help="rover TOML ([rover] and [autopilot] tables)")
+    parser.add_argument(
+        "--rover", type=Path, help="rover TOML ([rover] and [autopilot] tables; default: the default rover)"
+    )
     parser.add_argument("--speedup", type=float, default=10.0)
     parser.add_argument(
         "--set",
@@ -48,7 +51,7 @@ def main() -> None:
     parser.add_argument(
         "--sitl-defaults",
         action="store_true",
-        help="leave the autopilot at the SITL defaults (ignore [autopilot])",
+        help="leave the autopilot at the SITL defaults (no [autopilot] table, no recommended values)",
     )
     parser.add_argument(
         "--save-track", type=Path, metavar="FILE.npz", help="the fixes and mission items driven"
@@ -59,7 +62,9 @@ def main() -> None:
     if reason:
         raise SystemExit(reason)
     rover = load_rover_config(args.rover)
-    autopilot = {} if args.sitl_defaults else load_autopilot_params(args.rover)
+    # The rover file's [autopilot] table, else what the plan needs (mission/autopilot.py).
+    autopilot = load_autopilot_params(args.rover) or recommended_params(rover)
+    autopilot = {} if args.sitl_defaults else autopilot
     autopilot.update(dict(args.set))
     with tempfile.TemporaryDirectory() as out:
         plan = plan_mask(args.mask, Path(out) / "plan", model_detector(WaypointModel(DEFAULT_MODEL)), rover)

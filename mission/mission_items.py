@@ -11,6 +11,9 @@ from headland.mission.route import Route
 from headland.mission.rover import RoverConfig
 
 GROUND_SPEED = 1  # DO_CHANGE_SPEED p1: speed type
+# Waypoints closer than this make ArduPilot Rover (4.7, SITL) overshoot and loop: turns traced every
+# 0.5 m drove up to 10 m off the route; traced every 0.85-1 m they were followed within 0.3 m.
+MIN_WAYPOINT_SPACING_M = 0.8
 
 
 def _waypoint(lonlat: np.ndarray, alt: float) -> MissionItem:
@@ -36,6 +39,18 @@ def _implement(rover: RoverConfig, on: bool) -> list[MissionItem]:
     return []
 
 
+def _spaced(points_px: np.ndarray, min_px: float) -> np.ndarray:
+    """The vertices without those closer than ``min_px`` to the one kept before them; both ends kept
+    (a lane's ends are where the implement switches), the end replacing a kept vertex too close to it."""
+    kept = [points_px[0]]
+    for point in points_px[1:-1]:
+        if np.linalg.norm(point - kept[-1]) >= min_px:
+            kept.append(point)
+    if len(kept) > 1 and np.linalg.norm(points_px[-1] - kept[-1]) < min_px:
+        kept.pop()
+    return np.array([*kept, points_px[-1]])
+
+
 def _items_with_legs(
     route: Route, to_lonlat: Callable[[np.ndarray], np.ndarray], rover: RoverConfig, home_lonlat=None
 ) -> list[tuple[MissionItem, int]]:
@@ -47,8 +62,9 @@ def _items_with_legs(
         Command.NAV_WAYPOINT, Frame.GLOBAL, lat=float(home[1]), lon=float(home[0]), alt=alt
     )
     items = [(home_item, 0), (_speed(rover.turn_speed_m_s), 0), (_waypoint(start, alt), 0)]
+    min_px = MIN_WAYPOINT_SPACING_M / route.m_per_px
     for index, leg in enumerate(route.legs):
-        points = to_lonlat(leg.points_px)
+        points = to_lonlat(_spaced(leg.points_px, min_px))
         if leg.kind == "lane":
             items.append((_speed(rover.lane_speed_m_s), index))
             items += [(item, index) for item in _implement(rover, True)]
@@ -66,7 +82,8 @@ def mission_items(
     """Items for ArduPilot Rover; item 0 is the home placeholder that the autopilot overwrites.
 
     Lanes are driven at lane speed with the implement on; exits, turns and entries at turn speed
-    with the implement off. Every route vertex is a NAV_WAYPOINT.
+    with the implement off. The route's vertices are the NAV_WAYPOINTs, thinned inside each leg to
+    MIN_WAYPOINT_SPACING_M apart.
     """
     return [item for item, _ in _items_with_legs(route, to_lonlat, rover, home_lonlat)]
 
