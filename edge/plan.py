@@ -158,6 +158,8 @@ def plan_mask(
             "lanes": {str(k): round(v * 100, 1) for k, v in sorted(route.lane_clearance_m.items())},
             "turns": [round(v * 100, 1) for v in route.turn_clearance_m],
         },
+        # Least width between the two rows' edges along each lane: the rover needs its own width.
+        "free_width_cm": {str(k): round(v * 100, 1) for k, v in sorted(route.lane_width_m.items())},
         "rover": asdict(rover),
         "source": source or {},
         "timings_s": timings,

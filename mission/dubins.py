@@ -30,8 +30,38 @@ class DubinsPath:
     def sample(self, step: float) -> np.ndarray:
         """Points (N, 3) x, y, heading every ``step`` along the path, both ends included."""
         total = self.length
-        s = np.linspace(0.0, total, max(int(math.ceil(total / step)) + 1, 2))
-        return np.array([self.pose_at(v) for v in s])
+        s = np.linspace(0.0, total, max(int(math.ceil(total / step)) + 1, 2)) / self.radius
+        out = np.empty((len(s), 3))
+        x, y, h = self.start
+        r = self.radius
+        begin = 0.0
+        for k, (kind, seg) in enumerate(zip(self.word, self.lengths, strict=True)):
+            last = k == len(self.word) - 1
+            here = (s >= begin) & ((s <= begin + seg) if last else (s < begin + seg))
+            t = s[here] - begin
+            if kind == "S":
+                out[here] = np.stack([x + t * r * np.cos(h), y + t * r * np.sin(h), np.full(len(t), h)], 1)
+                x, y = x + seg * r * math.cos(h), y + seg * r * math.sin(h)
+            else:
+                turn = 1.0 if kind == "L" else -1.0
+                nh = h + turn * t
+                out[here] = np.stack(
+                    [
+                        x + turn * r * (np.sin(nh) - math.sin(h)),
+                        y - turn * r * (np.cos(nh) - math.cos(h)),
+                        nh,
+                    ],
+                    1,
+                )
+                end = h + turn * seg
+                x, y = (
+                    x + turn * r * (math.sin(end) - math.sin(h)),
+                    y - turn * r * (math.cos(end) - math.cos(h)),
+                )
+                h = end
+            begin += seg
+        out[s > begin] = (x, y, h)  # rounding past the end
+        return out
 
     def pose_at(self, s: float) -> tuple[float, float, float]:
         x, y, h = self.start

@@ -15,11 +15,21 @@ def densify(points: np.ndarray, step: float) -> np.ndarray:
     """Points every ``step`` or less along the polyline, its vertices included."""
     if len(points) < 2:
         return points
-    pieces = [
-        np.linspace(a, b, max(int(np.ceil(np.linalg.norm(b - a) / step)), 1), endpoint=False)
-        for a, b in zip(points[:-1], points[1:], strict=True)
-    ]
-    return np.concatenate([*pieces, points[-1:]])
+    points = np.asarray(points, float)
+    segment = np.diff(points, axis=0)
+    n = np.maximum(np.ceil(np.linalg.norm(segment, axis=1) / step).astype(int), 1)
+    which = np.repeat(np.arange(len(segment)), n)
+    fraction = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
+    return np.concatenate([points[which] + fraction[:, None] * segment[which], points[-1:]])
+
+
+def resample(points: np.ndarray, step: float) -> np.ndarray:
+    """Vertices evenly spaced about ``step`` apart along the polyline, both ends kept."""
+    if len(points) < 2:
+        return points
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    at = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step)) + 1, 2))
+    return np.stack([np.interp(at, s, points[:, d]) for d in (0, 1)], 1)
 
 
 def smooth(points: np.ndarray, window_px: float) -> np.ndarray:

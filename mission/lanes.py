@@ -11,7 +11,7 @@ takes the label of the waypoint nearest it; ends that no waypoint marks are repo
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -54,6 +54,8 @@ class LanePairing:
     spacing_px: float  # median distance between neighbouring rows
     completed: int = 0  # lanes with an end that no waypoint marks
     inferred_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # those ends
+    rows: list[Row] = field(default_factory=list)  # the rows the lanes lie between (Lane.rows)
+    row_width_px: float = 0.0  # mean width of a row
 
 
 def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePairing:
@@ -64,8 +66,11 @@ def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePair
     spacing = _spacing(find_rows(pieces, spacing_px=0.0), mask.shape)  # no gap bridged yet
     if not np.isfinite(spacing):
         return LanePairing([], xy, spacing)
-    paths = _lane_paths(find_rows(pieces, spacing), mask.shape, spacing)
-    return _named_by_waypoints(_ordered(paths), xy, np.asarray(labels), spacing)
+    rows = find_rows(pieces, spacing)
+    pairing = _named_by_waypoints(
+        _ordered(_lane_paths(rows, mask.shape, spacing)), xy, np.asarray(labels), spacing
+    )
+    return replace(pairing, rows=rows, row_width_px=pieces.width_px)
 
 
 def _spacing(pieces: list[Row], shape) -> float:

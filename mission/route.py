@@ -14,10 +14,24 @@ from functools import cached_property
 import cv2
 import numpy as np
 
+from headland.mission.clearance import RowOutline
 from headland.mission.dubins import dubins_paths
-from headland.mission.lane_path import densify, end_direction, polyline_length, row_beside, simplify, smooth
+from headland.mission.headland_path import HeadlandGrid, headland_way
+from headland.mission.lane_path import (
+    densify,
+    end_direction,
+    polyline_length,
+    resample,
+    row_beside,
+    simplify,
+    smooth,
+)
 from headland.mission.lanes import LanePairing, lane_order, lanes_to_skip
 from headland.mission.rover import RoverConfig
+
+# Legs are checked at points this far apart: the distance to the smoothed rows dips less than
+# a tenth of a pixel between them.
+CHECK_STEP_PX = 1.0
 
 
 @dataclass
@@ -44,8 +58,9 @@ class Route:
     fence_px: np.ndarray  # (M, 2) inclusion polygon
     m_per_px: float
     checks: dict[str, Check] = field(default_factory=dict)
-    # Least room between the rover's side and a row pixel, m: per lane (by index) and per turn.
+    # Least room between the rover's side and a row edge, m: per lane (by index) and per turn.
     lane_clearance_m: dict[int, float] = field(default_factory=dict)
+    lane_width_m: dict[int, float] = field(default_factory=dict)  # least free width between the rows
     turn_clearance_m: list[float] = field(default_factory=list)
 
     def length_m(self, kinds: tuple[str, ...] = ("lane", "exit", "entry", "turn")) -> float:
@@ -65,16 +80,18 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 class _Field:
-    """Distance to the nearest row pixel, on a canvas padded around the mask for the headlands."""
+    """The rows as the rover meets them (``RowOutline``) and the raw row pixels, for the headlands."""
 
-    def __init__(self, rows: np.ndarray, pad_px: int, half_width_px: float):
-        self.pad = pad_px
-        self.half_width_px = half_width_px
-        h, w = rows.shape
-        free = np.ones((h + 2 * pad_px, w + 2 * pad_px), np.uint8)
-        free[pad_px : pad_px + h, pad_px : pad_px + w] = ~np.asarray(rows, bool)
-        self.row_distance = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    def __init__(self, rows: np.ndarray, outline: RowOutline, half_width_px: float, fence: np.ndarray):
         self.rows = rows
+        self.outline = outline
+        self.half_width_px = half_width_px
+        self.fence = fence
+
+    @cached_property
+    def headland(self) -> HeadlandGrid:
+        """The free ground of the headlands, for the turns no Dubins path fits (built on first use)."""
+        return HeadlandGrid(self.outline.coarse_px, self.outline.origin_px, self.half_width_px, self.fence)
 
     @cached_property
     def row_xy(self) -> np.ndarray:
@@ -89,15 +106,9 @@ class _Field:
         between = (offset > lo + 1.0) & (offset < hi - 1.0)
         return float(np.max(self.row_xy[between] @ outward)) if between.any() else -math.inf
 
-    def _canvas(self, points_px: np.ndarray) -> np.ndarray:
-        """Canvas (x, y) pixel of each point."""
-        xy = np.rint(np.asarray(points_px, float) + self.pad).astype(int)
-        return np.clip(xy, 0, np.array(self.row_distance.shape[::-1]) - 1)
-
     def clearance(self, points_px: np.ndarray) -> np.ndarray:
-        """Distance (px) from each point to the nearest row pixel."""
-        xy = self._canvas(points_px)
-        return self.row_distance[xy[:, 1], xy[:, 0]]
+        """Distance (px) from each point to the nearest row edge."""
+        return self.outline.clearance(points_px)
 
     def drive_out(self, start, heading, spacing_px, extra_px, max_px, radius_px):
         """The way from a lane end out of the rows, and the heading there.
@@ -121,7 +132,7 @@ class _Field:
             ):
                 break
             options = np.stack([cos * h[0] - sin * h[1], sin * h[0] + cos * h[1]], 1)
-            room = self.clearance(p + 0.5 * spacing_px * options)
+            room = self.outline.coarse_clearance(p + 0.5 * spacing_px * options)
             straight = len(fan) // 2
             # Straight on while that keeps the rover near the middle; else the roomiest way.
             keep = room[straight] >= min(room.max(), 0.4 * spacing_px)
@@ -132,26 +143,24 @@ class _Field:
         points.append(p + extra_px * h)
         return np.array(points), h
 
-    def _too_close(self, points_px: np.ndarray) -> np.ndarray:
-        """Canvas (x, y) of the samples, every half pixel, closer to a row than half the rover width."""
-        xy = self._canvas(densify(np.asarray(points_px, float), 0.5))
-        return xy[self.row_distance[xy[:, 1], xy[:, 0]] < self.half_width_px]
+    def simplified(self, points_px: np.ndarray, tolerance_px: float) -> np.ndarray:
+        """The path with fewest vertices within ``tolerance_px``, the tolerance tightened where
+        cutting a curve would take the rover closer to a row than the path itself goes."""
+        allowed = self.crossings(points_px)
+        while True:
+            out = simplify(points_px, tolerance_px)
+            if tolerance_px < 0.05 or self.crossings(out) <= allowed:
+                return out
+            tolerance_px /= 2
+
+    def touches(self, points_px: np.ndarray) -> bool:
+        """Whether the polyline comes closer to a row than half the rover width."""
+        return self.outline.touches(densify(np.asarray(points_px, float), CHECK_STEP_PX), self.half_width_px)
 
     def crossings(self, points_px: np.ndarray) -> int:
-        """Samples of the polyline, every half pixel, closer to a row than half the rover width."""
-        return len(self._too_close(points_px))
-
-    def too_narrow(self, points_px: np.ndarray, radius_px: float) -> bool:
-        """Whether, where the polyline comes too close to a row, no point within ``radius_px`` is
-        far enough from every row either: the strip is narrower than the rover, not the path off."""
-        r = max(int(np.ceil(radius_px)), 1)
-        for x, y in self._too_close(points_px):
-            if (
-                self.row_distance[max(y - r, 0) : y + r + 1, max(x - r, 0) : x + r + 1].max()
-                < self.half_width_px
-            ):
-                return True
-        return False
+        """Samples of the polyline closer to a row than half the rover width."""
+        samples = densify(np.asarray(points_px, float), CHECK_STEP_PX)
+        return int(np.count_nonzero(self.outline.closer_than(samples, self.half_width_px)))
 
 
 def field_fence(rows: np.ndarray, margin_px: float, tolerance_px: float) -> np.ndarray:
@@ -214,8 +223,9 @@ def plan_route(
 
     margin_px = rover.fence_margin_m * px
     reach_px = 2 * radius_px + 2 * spacing_px
-    grid = _Field(rows, pad_px=int(math.ceil(margin_px + reach_px)) + 4, half_width_px=half_width_px)
     fence = field_fence(rows, margin_px, tolerance_px=max(0.25 * px, 1.0))
+    outline = RowOutline(pairing.rows, rows, pairing.row_width_px, spacing_px, pad_px=int(margin_px) + 4)
+    grid = _Field(rows, outline, half_width_px, fence)
     extra_px = 0.5 * px  # past the last row end, so the turn starts with the whole rover out
 
     traces = []
@@ -227,7 +237,7 @@ def plan_route(
     # Per lane, in driving order: the lane path and where the rover leaves / rejoins the headland.
     lanes = []
     for index, (entry, exit_), trace in zip(order, ends, traces, strict=True):
-        traced = smooth(trace, spacing_px)
+        traced = outline.centred(smooth(trace, spacing_px), pairing.lanes[index].rows, spacing_px / 4)
         inward = end_direction(traced, True, spacing_px)
         outward = end_direction(traced, False, spacing_px)
         way_in, heading_in = grid.drive_out(entry, -inward, spacing_px, extra_px, reach_px, radius_px)
@@ -235,11 +245,11 @@ def plan_route(
         lanes.append(
             (
                 index,
-                simplify(traced, rover.path_tolerance_m * px),
+                grid.simplified(traced, rover.path_tolerance_m * px),
                 -heading_in,
                 heading_out,
-                simplify(way_in[::-1], rover.path_tolerance_m * px),
-                simplify(way_out, rover.path_tolerance_m * px),
+                grid.simplified(way_in[::-1], rover.path_tolerance_m * px),
+                grid.simplified(way_out, rover.path_tolerance_m * px),
             )
         )
 
@@ -309,8 +319,19 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
             q0, q1 = p0 + min(out0, room0) * h0, p1 - min(out1, room1) * h1
             for path in dubins_paths((q0[0], q0[1], a0), (q1[0], q1[1], a1), radius_px):
                 points = path.sample(step_px)[:, :2]
-                if grid.crossings(points) == 0 and _inside(fence, points).all():
+                # The straight runs out to the turn and back in from it are the rover's too.
+                if not grid.touches(np.concatenate([[p0], points, [p1]])) and _inside(fence, points).all():
                     return points, q0, q1, True
+    # A lane opening sideways onto the edge of the field or into a notch: around through the headland.
+    way = headland_way(
+        grid.headland,
+        exit_pose,
+        entry_pose,
+        radius_px,
+        lambda w: grid.touches(w) or not _inside(fence, w).all(),
+    )
+    if way is not None:
+        return resample(way, step_px), p0, p1, True
     shortest = dubins_paths((p0[0], p0[1], a0), (p1[0], p1[1], a1), radius_px)[0]
     return shortest.sample(step_px)[:, :2], p0, p1, False
 
@@ -335,30 +356,40 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
             f"{pairing.completed} lane(s) with an end no waypoint marks",
         ),
     }
-    crossing = []
+    rover_px = 2 * grid.half_width_px
+    narrow = {}
+    for lane in pairing.lanes:
+        # Between the two rows' edges, measured from points down the lane: d(a) + d(b) is the gap
+        # wherever the point lies across it.
+        middle = densify(lane.path_px, 1.0)
+        free = grid.outline.clearance(middle, row=lane.rows[0]) + grid.outline.clearance(
+            middle, row=lane.rows[1]
+        )
+        route.lane_width_m[lane.index] = round(float(free.min()) * route.m_per_px, 3)
+        if free.min() < rover_px:
+            narrow[lane.index] = route.lane_width_m[lane.index]
+    checks["rover_fits_lanes"] = Check(
+        not narrow,
+        "the rover fits every lane"
+        if not narrow
+        else f"narrower than the rover ({rover_px * route.m_per_px:.2f} m): "
+        + ", ".join(f"lane {k} ({w:.2f} m free)" for k, w in sorted(narrow.items())),
+    )
+    bad = []
     for i, leg in enumerate(route.legs):
-        # Samples every half pixel: closer to a row than half the rover width is a crossing.
-        distance = grid.clearance(densify(leg.points_px, 0.5))
-        crossing.append((i, leg.kind, int(np.count_nonzero(distance < grid.half_width_px))))
-        room_m = round((float(distance.min()) - grid.half_width_px) * route.m_per_px, 3)
+        # Closer to a row edge than half the rover width is a crossing.
+        least = grid.outline.least_clearance(densify(leg.points_px, CHECK_STEP_PX))
+        room_m = round((least - grid.half_width_px) * route.m_per_px, 3)
         if leg.kind == "lane":
             route.lane_clearance_m[leg.lane] = room_m
         elif leg.kind == "turn":
             route.turn_clearance_m.append(room_m)
-    bad = [(i, kind, c) for i, kind, c in crossing if c]
+        # In a lane narrower than the rover every leg touches; rover_fits_lanes says so already.
+        if leg.lane not in narrow and least < grid.half_width_px:
+            bad.append((i, leg.kind))
     detail = "no leg over a row"
     if bad:
         detail = f"{len(bad)} leg(s) over a row, first: leg {bad[0][0]} ({bad[0][1]})"
-        narrow = sorted(
-            {
-                route.legs[i].lane
-                for i, kind, _ in bad
-                if kind == "lane" and grid.too_narrow(route.legs[i].points_px, pairing.spacing_px / 2)
-            }
-        )
-        if narrow:
-            rover_m = 2 * grid.half_width_px * route.m_per_px
-            detail += f"; the free strip is narrower than the rover ({rover_m:.2f} m) in lane(s) {narrow}"
     checks["no_row_crossing"] = Check(not bad, detail)
     tightest = min(
         (_tightest_radius(leg.points_px) for leg in route.legs if leg.kind == "turn"), default=math.inf

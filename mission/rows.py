@@ -16,7 +16,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import polyline_length, smooth
+from headland.mission.lane_path import polyline_length, resample, smooth
 
 STEP_PX = 2.0  # spacing of the centreline vertices
 MIN_PIECE_PX = 4.0  # skeleton branches shorter than this are spurs of a blobby row end
@@ -260,9 +260,4 @@ def _lengthened(chain: np.ndarray, by_px: float) -> np.ndarray:
 
 def _resample(points: np.ndarray, step_px: float) -> np.ndarray:
     """Vertices every ``step_px`` along a pixel chain, smoothed over the pixel staircase."""
-    if len(points) < 3:
-        return points
-    smoothed = smooth(points, 5)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(smoothed, axis=0), axis=1))])
-    at = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step_px)) + 1, 2))
-    return np.stack([np.interp(at, s, smoothed[:, d]) for d in (0, 1)], 1)
+    return points if len(points) < 3 else resample(smooth(points, 5), step_px)

@@ -159,17 +159,28 @@ def test_every_lane_of_generated_fields_is_found_none_invented(kind):
         assert sorted(matched) == list(range(len(field.rows) - 1)), (kind, index)
 
 
-def test_a_strip_narrower_than_the_rover_is_named_in_the_crossing_check():
-    field = generate_field(77, 0, "straight")
-    m_per_px = ROW_SPACING_M / field.spacing
-    free_m = (field.spacing - row_width_px(field.mask)) * m_per_px
-    route = plan_route(
-        field.mask,
-        find_lanes(field.mask, field.waypoints, field.labels),
-        m_per_px,
-        RoverConfig(width_m=1.2 * free_m),
-    )
-    check = route.checks["no_row_crossing"]
-    assert not check.passed and "narrower than the rover" in check.detail
-    _, fits, _, _ = _field_and_route("straight", 0)
-    assert "narrower" not in fits.checks["no_row_crossing"].detail
+def _drawn_rows(spacing_px: int, width_px: int, count: int = 8):
+    """Straight rows drawn exactly: ``width_px`` rows of pixels every ``spacing_px``, x 100..700,
+    with a waypoint at both ends of every lane."""
+    mask = np.zeros((400, 800), bool)
+    top = 60
+    for k in range(count):
+        y = top + k * spacing_px
+        mask[y : y + width_px, 100:700] = True
+    lanes = [top + k * spacing_px + width_px + (spacing_px - width_px) / 2 for k in range(count - 1)]
+    xy = np.array([p for y in lanes for p in ((100.0, y), (700.0, y))])
+    return mask, xy, np.tile([0, 1], len(lanes))
+
+
+def test_a_lane_narrower_than_the_rover_is_named_with_its_free_width():
+    mask, xy, labels = _drawn_rows(spacing_px=12, width_px=4)  # 8 px between the rows' edges
+    m_per_px = 0.15
+    route = plan_route(mask, find_lanes(mask, xy, labels), m_per_px, RoverConfig(width_m=10 * m_per_px))
+    check = route.checks["rover_fits_lanes"]
+    assert not check.passed
+    assert len(route.lane_width_m) == 7
+    for lane, width_m in route.lane_width_m.items():
+        assert width_m == pytest.approx(8 * m_per_px, abs=0.5 * m_per_px)
+        assert f"lane {lane} ({width_m:.2f} m free)" in check.detail
+    fits = plan_route(mask, find_lanes(mask, xy, labels), m_per_px, RoverConfig(width_m=6 * m_per_px))
+    assert fits.checks["rover_fits_lanes"].passed

@@ -1,0 +1,186 @@
+"""Rows as the rover meets them: a centreline and a canopy edge on each side, smoothed along the row.
+
+The edge of a row in a mask is ragged by a pixel or two (leaves, the drawing, the resampling);
+measured pixel by pixel, a rover centred in a lane 1.3 m wide seems to scrape every third vine.
+Here each row is its centreline and, on each side, how far the row reaches out from it: measured
+square to the row at every vertex, then the running median over a stretch of about one row
+spacing. A vine that stands out for a metre or more stays; a single stray pixel does not.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.ndimage import median_filter
+from scipy.spatial import cKDTree
+
+from headland.mission.lane_path import densify
+from headland.mission.rows import Row
+
+SAMPLE_PX = 1.0  # spacing of the edge points along each row
+RAY_STEP_PX = 0.5  # step of the rays that measure a row's reach from its centreline
+REACH_ROW_WIDTHS = 1.5  # how far out from the centreline a row's edge is looked for, in row widths
+RASTER_ERROR_PX = 2.0  # distances to the drawn outline are this close to the exact ones
+
+
+class RowOutline:
+    """The edges of a field's rows as points every SAMPLE_PX, with the outline also drawn in pixels.
+
+    Exact distances come from the edge points; the drawing bounds them cheaply, so that only
+    points about as far from a row as asked need an exact look."""
+
+    def __init__(self, rows: list[Row], mask: np.ndarray, row_width_px: float, window_px: float, pad_px: int):
+        """``pad_px``: how far past the mask the outline is drawn (the headlands)."""
+        mask = np.asarray(mask, bool)
+        reach_px = REACH_ROW_WIDTHS * max(row_width_px, 2.0)
+        size = max(int(window_px / SAMPLE_PX) | 1, 1)
+        h, w = mask.shape
+        self._pad = pad_px
+        canvas = np.ones((h + 2 * pad_px, w + 2 * pad_px), np.uint8)
+        edges, owner = [], []
+        for k, row in enumerate(rows):
+            # The centreline was drawn on to the row's ends; the rounded ends of the outline
+            # reach there from half a row width back.
+            line = densify(row.points_px, SAMPLE_PX)
+            trim = int(round(row_width_px / 2 / SAMPLE_PX))
+            if len(line) > 2 * trim + 2:
+                line = line[trim : len(line) - trim]
+            if len(line) < 2:
+                continue
+            tangent = np.gradient(line, axis=0)
+            tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+            normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1)
+            left, right = (
+                median_filter(_extent(mask, line, sign * normal, reach_px), size=size, mode="nearest")
+                for sign in (1.0, -1.0)
+            )
+            edge = _edge(line, tangent, normal, left, right)
+            edges.append(edge)
+            owner.append(np.full(len(edge), k))
+            cv2.fillPoly(canvas, [np.rint(edge * 8 + self._pad * 8).astype(np.int32)], 0, cv2.LINE_8, 3)
+        self.edge_px = np.concatenate(edges) if edges else np.zeros((0, 2))
+        self._owner = np.concatenate(owner) if owner else np.zeros(0, int)
+        self._tree = cKDTree(self.edge_px) if len(self.edge_px) else None
+        self._row_trees: dict[int, tuple[cKDTree, np.ndarray] | None] = {}
+        self._inside = canvas == 0
+        # Pixel centre to the nearest outline pixel's centre: the edge is half a pixel nearer.
+        self.coarse_px = cv2.distanceTransform(canvas, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) - 0.5
+        self.origin_px = np.array([-pad_px, -pad_px], float)  # mask pixel of the drawing's (0, 0)
+
+    def clearance(self, points_px: np.ndarray, row: int | None = None) -> np.ndarray:
+        """Distance (px) from each point to the nearest row edge, negative inside a row; to the
+        edge of row ``row`` alone when given."""
+        return self._nearest_edge(points_px, row)[0]
+
+    def coarse_clearance(self, points_px: np.ndarray) -> np.ndarray:
+        """``clearance`` as the drawn outline gives it, within RASTER_ERROR_PX: for choosing a
+        way rather than checking it; inf off the drawing."""
+        points = np.asarray(points_px, float).reshape(-1, 2)
+        xy = np.rint(points + self._pad).astype(int)
+        h, w = self.coarse_px.shape
+        on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
+        out = np.full(len(points), np.inf)
+        out[on] = self.coarse_px[xy[on, 1], xy[on, 0]]
+        return out
+
+    def closer_than(self, points_px: np.ndarray, distance_px: float) -> np.ndarray:
+        """Which points lie closer than ``distance_px`` to a row edge."""
+        points = np.asarray(points_px, float).reshape(-1, 2)
+        coarse = self.coarse_clearance(points)
+        out = coarse < distance_px - RASTER_ERROR_PX
+        look = ~out & (coarse < distance_px + RASTER_ERROR_PX)
+        if look.any():
+            out[look] = self.clearance(points[look]) < distance_px
+        return out
+
+    def touches(self, points_px: np.ndarray, distance_px: float) -> bool:
+        """Whether any point lies closer than ``distance_px`` to a row edge: a path that surely
+        does is told without an exact look."""
+        points = np.asarray(points_px, float).reshape(-1, 2)
+        coarse = self.coarse_clearance(points)
+        if np.any(coarse < distance_px - RASTER_ERROR_PX):
+            return True
+        look = coarse < distance_px + RASTER_ERROR_PX
+        return bool(look.any() and np.any(self.clearance(points[look]) < distance_px))
+
+    def least_clearance(self, points_px: np.ndarray) -> float:
+        """The smallest distance from any of the points to a row edge."""
+        points = np.asarray(points_px, float).reshape(-1, 2)
+        if not len(points):
+            return float("inf")
+        coarse = self.coarse_clearance(points)
+        look = coarse <= coarse.min() + 2 * RASTER_ERROR_PX
+        return float(self.clearance(points[look]).min())
+
+    def centred(self, path_px: np.ndarray, rows: tuple[int, int], max_shift_px: float) -> np.ndarray:
+        """``path_px`` moved across, point by point, to the middle of the free strip between
+        ``rows``: rows of different widths, or a canopy fuller on one side, leave the middle
+        between the two centrelines off the middle of the strip. Points that do not lie between
+        the two rows (past a row end) stay."""
+        path = np.asarray(path_px, float).copy()
+        for _ in range(2):
+            (da, at_a), (db, at_b) = self._nearest_edge(path, rows[0]), self._nearest_edge(path, rows[1])
+            toward_a, toward_b = _unit(at_a - path), _unit(at_b - path)
+            between = np.sum(toward_a * toward_b, 1) < -0.7
+            shift = np.clip((da - db) / 2, -max_shift_px, max_shift_px)
+            ok = between & np.isfinite(shift)
+            path[ok] += shift[ok, None] * toward_a[ok]
+        return path
+
+    def _nearest_edge(self, points_px: np.ndarray, row: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance to the nearest edge point (of ``row`` alone when given), and that point."""
+        points = np.asarray(points_px, float).reshape(-1, 2)
+        if row is None:
+            found = (self._tree, self.edge_px) if self._tree is not None else None
+        else:
+            if row not in self._row_trees:
+                mine = self.edge_px[self._owner == row]
+                self._row_trees[row] = (cKDTree(mine), mine) if len(mine) else None
+            found = self._row_trees[row]
+        if found is None or not len(points):
+            return np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
+        tree, edge = found
+        d, i = tree.query(points)
+        xy = np.rint(points + self._pad).astype(int)
+        h, w = self._inside.shape
+        on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
+        inside = np.zeros(len(points), bool)
+        inside[on] = self._inside[xy[on, 1], xy[on, 0]]
+        return np.where(inside, -d, d), edge[i]
+
+
+def _edge(line, tangent, normal, left, right) -> np.ndarray:
+    """The closed outline of one row: its left edge, a half circle round the far end, the right
+    edge back and a half circle round the near end, points about SAMPLE_PX apart."""
+    caps = []
+    for end, along, reach in (
+        (-1, tangent[-1], (left[-1], right[-1])),
+        (0, -tangent[0], (left[0], right[0])),
+    ):
+        radius = max(max(reach), 0.0)
+        n = max(int(np.ceil(np.pi * radius / SAMPLE_PX)), 1)
+        side = np.array([-along[1], along[0]])  # left of the way out of the row
+        angle = np.linspace(0.0, np.pi, n + 1)[1:-1]
+        caps.append(line[end] + radius * (np.cos(angle)[:, None] * side + np.sin(angle)[:, None] * along))
+    return np.concatenate(
+        [line + left[:, None] * normal, caps[0], (line - right[:, None] * normal)[::-1], caps[1]]
+    )
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
+
+
+def _extent(mask: np.ndarray, line: np.ndarray, direction: np.ndarray, reach_px: float) -> np.ndarray:
+    """How far (px, to the pixel edge) row pixels run on from each centreline point along
+    ``direction``: the row's half width on that side."""
+    h, w = mask.shape
+    t = np.arange(0.0, reach_px + RAY_STEP_PX, RAY_STEP_PX)
+    xy = np.rint(line[:, None, :] + t[None, :, None] * direction[:, None, :]).astype(int)
+    inside = (xy[..., 0] >= 0) & (xy[..., 0] < w) & (xy[..., 1] >= 0) & (xy[..., 1] < h)
+    row = np.zeros(xy.shape[:2], bool)
+    row[inside] = mask[xy[inside][:, 1], xy[inside][:, 0]]
+    row[:, 0] = True  # the centreline itself, even where the skeleton was drawn on past the row end
+    gone = np.argmin(row, axis=1)  # first sample off the row
+    gone = np.where(row.all(axis=1), len(t) - 1, gone)
+    return t[gone] - RAY_STEP_PX / 2

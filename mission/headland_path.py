@@ -1,0 +1,93 @@
+"""Ways through the headland where no Dubins turn fits: a lane that opens into a notch of the field,
+onto the side of another block, or between rows of very different lengths.
+
+The free ground (the rover's half width off every row edge, inside the fence) is laid on a grid
+of cells; the way is the cheapest path over it from a turning radius out of one lane to a turning
+radius before the next, cells near a row costing more so that the way keeps to the middle of a
+passage. It is then smoothed over about a turning radius where that keeps it off the rows.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from headland.mission.lane_path import densify, smooth
+
+MARGIN_PX = 0.5  # the grid keeps this much more than the half width off the drawn rows
+
+
+class HeadlandGrid:
+    """Free cells of the headland and the graph between them, built once per field."""
+
+    def __init__(self, clearance: np.ndarray, origin_px: np.ndarray, half_width_px: float, fence: np.ndarray):
+        """``clearance``: distance to the nearest row edge per pixel of a canvas whose pixel (0, 0)
+        lies at mask pixel ``origin_px``."""
+        self.cell = max(1, int(round(half_width_px / 2)))
+        self.origin = np.asarray(origin_px, float)
+        small = clearance[:: self.cell, :: self.cell]
+        h, w = small.shape
+        inside = np.zeros((h, w), np.uint8)
+        cv2.fillPoly(inside, [np.rint((fence - self.origin) / self.cell).astype(np.int32)], 1)
+        inside = cv2.erode(inside, np.ones((3, 3), np.uint8))  # cells cut by the fence line are out
+        self.free = (small >= half_width_px + MARGIN_PX) & inside.astype(bool)
+        self.index = np.full((h, w), -1, np.int64)
+        ys, xs = np.nonzero(self.free)
+        self.index[ys, xs] = np.arange(len(xs))
+        self.xy = np.stack([xs, ys], 1)
+        # Near a row a step costs up to twice its length: the way keeps to the middle.
+        cost = 1.0 + half_width_px / np.maximum(small[ys, xs], half_width_px)
+        src, dst, weight = [], [], []
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            ny, nx = ys + dy, xs + dx
+            ok = (ny >= 0) & (ny < h) & (nx >= 0) & (nx < w)
+            j = np.full(len(xs), -1)
+            j[ok] = self.index[ny[ok], nx[ok]]
+            i = np.flatnonzero(j >= 0)
+            src.append(i)
+            dst.append(j[i])
+            weight.append(math.hypot(dx, dy) * (cost[i] + cost[j[i]]) / 2)
+        n = len(xs)
+        self.graph = coo_matrix(
+            (np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))), shape=(n, n)
+        ).tocsr()
+
+    def way(self, start_px: np.ndarray, goal_px: np.ndarray) -> np.ndarray | None:
+        """The cheapest way (mask px) from the free cell nearest ``start_px`` to the one nearest
+        ``goal_px``; None where the two are not joined by free ground."""
+        if not len(self.xy):
+            return None
+        a, b = self._nearest(start_px), self._nearest(goal_px)
+        _, previous = dijkstra(self.graph, directed=False, indices=a, return_predecessors=True)
+        if b != a and previous[b] < 0:
+            return None
+        path = [b]
+        while path[-1] != a:
+            path.append(int(previous[path[-1]]))
+        return self.xy[path[::-1]] * self.cell + self.origin
+
+    def _nearest(self, point_px: np.ndarray) -> int:
+        cell = (np.asarray(point_px, float) - self.origin) / self.cell
+        return int(np.argmin(np.sum((self.xy - cell) ** 2, axis=1)))
+
+
+def headland_way(grid: HeadlandGrid, exit_pose, entry_pose, radius_px: float, blocked) -> np.ndarray | None:
+    """A way from a lane's exit (point, heading) to the next lane's entry, through the headland:
+    straight on for a turning radius, over the grid, and straight in for a turning radius. The
+    smoothest of a few that ``blocked`` (a path -> bool: over a row, out of the fence) lets
+    through; None if none is."""
+    (p0, h0), (p1, h1) = exit_pose, entry_pose
+    out, into = p0 + radius_px * h0, p1 - radius_px * h1
+    middle = grid.way(out, into)
+    if middle is None:
+        return None
+    way = densify(np.concatenate([[p0], [out], middle, [into], [p1]]), grid.cell)
+    for window in (2 * radius_px, radius_px, radius_px / 2, 0.0):
+        smoothed = smooth(way, window / grid.cell) if window else way
+        if not blocked(smoothed):
+            return smoothed
+    return None
