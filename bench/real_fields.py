@@ -8,8 +8,9 @@ network and once with the shipped model. "Right" is ``headland.mission.lane_scor
 lane driven once by a lane leg whose ends lie within max(8 px, half the spacing) of its labelled
 ends, no invented lane leg, no leg 1.5 px or more over row pixels. Per set and source it prints
 fields right, labelled lanes driven, invented lane legs, legs over a row, plans that said every
-check passed but are wrong, right plans that reported a failed check, and the route stage time
-(lanes + route, one thread). ``--out`` keeps each plan's folder (preview.png, report.json).
+check passed but are wrong, right plans that reported a failed check other than a lane narrower
+than the rover, plans with such a lane (``rover_fits_lanes`` names it and its free width), and
+the route stage time (lanes + route, one thread). ``--out`` keeps each plan's folder (preview.png, report.json).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ def run_set(folder: Path, source: str, out: Path, detect_model) -> dict:
         over_row=0,
         said_ok_wrong=0,
         right_said_failed=0,
+        too_narrow=0,
         errors=0,
     )
     times, wrong = [], []
@@ -68,15 +70,17 @@ def run_set(folder: Path, source: str, out: Path, detect_model) -> dict:
         figures["over_row"] += score.over_row
         figures["right"] += score.right
         figures["said_ok_wrong"] += result.passed and not score.right
-        figures["right_said_failed"] += score.right and not result.passed
+        failed = [k for k, c in result.route.checks.items() if not c.passed]
+        # A lane narrower than the rover is the truth about the field, named in rover_fits_lanes.
+        figures["too_narrow"] += "rover_fits_lanes" in failed
+        figures["right_said_failed"] += score.right and bool(set(failed) - {"rover_fits_lanes"})
         times.append(result.timings_s.get("lanes", 0.0) + result.timings_s.get("route", 0.0))
         if not score.right:
             wrong.append(
                 f"{name} ({score.driven}/{score.labelled} driven, {score.invented} invented, "
                 f"{score.over_row} over a row)"
             )
-        elif not result.passed:
-            failed = [k for k, c in result.route.checks.items() if not c.passed]
+        elif set(failed) - {"rover_fits_lanes"}:
             wrong.append(f"{name} (right, said failed: {', '.join(failed)})")
     figures["times"] = times
     figures["wrong"] = wrong
@@ -100,7 +104,7 @@ def main() -> None:
 
     header = (
         f"{'set':18s} {'ends from':9s} {'right':>7s} {'lanes driven':>14s} {'invented':>8s} "
-        f"{'over row':>8s} {'ok, wrong':>9s} {'right, failed':>13s} {'route s med':>11s} {'max':>6s}"
+        f"{'over row':>8s} {'ok, wrong':>9s} {'right, failed':>13s} {'too narrow':>10s} {'route s med':>11s} {'max':>6s}"
     )
     lines, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
@@ -113,7 +117,7 @@ def main() -> None:
                     f"{set_name:18s} {source:9s} {f['right']:3d}/{f['fields']:<3d} "
                     f"{f['driven']:4d}/{f['labelled']:<4d}{f['driven'] / max(f['labelled'], 1):5.0%} "
                     f"{f['invented']:8d} {f['over_row']:8d} {f['said_ok_wrong']:9d} "
-                    f"{f['right_said_failed']:13d} {np.median(t):11.2f} {t.max():6.2f}"
+                    f"{f['right_said_failed']:13d} {f['too_narrow']:10d} {np.median(t):11.2f} {t.max():6.2f}"
                 )
                 notes.append(f"{set_name} ({source}): " + ("; ".join(f["wrong"]) or "all right, all passed"))
     print(header)

@@ -142,6 +142,7 @@ def plan_mask(
             "waypoints": len(xy),
             "lanes": len(pairing.lanes),
             "unpaired_waypoints": len(pairing.unpaired_px),
+            "stray_waypoints": len(pairing.stray_px),
             "completed_lanes": pairing.completed,
             "turns": sum(leg.kind == "turn" for leg in route.legs),
             "mission_items": len(mission),

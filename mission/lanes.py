@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import polyline_length
+from headland.mission.lane_path import polyline_length, row_beside
 from headland.mission.rows import STEP_PX, Row, find_rows, row_pieces
 
 RAY_STEP_PX = 0.5
@@ -50,11 +50,12 @@ class Lane:
 @dataclass(frozen=True)
 class LanePairing:
     lanes: list[Lane]
-    unpaired_px: np.ndarray  # (M, 2) waypoints that mark no lane end
+    unpaired_px: np.ndarray  # (M, 2) waypoints at a row end that mark no lane end: a lane not found
     spacing_px: float  # median distance between neighbouring rows
     completed: int = 0  # lanes with an end that no waypoint marks
     inferred_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # those ends
     rows: list[Row] = field(default_factory=list)  # the rows the lanes lie between (Lane.rows)
+    stray_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # waypoints near no row end
     row_width_px: float = 0.0  # mean width of a row
 
 
@@ -70,7 +71,46 @@ def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePair
     pairing = _named_by_waypoints(
         _ordered(_lane_paths(rows, mask.shape, spacing)), xy, np.asarray(labels), spacing
     )
-    return replace(pairing, rows=rows, row_width_px=pieces.width_px)
+    # A waypoint that marks no lane end but stands at the mouth of a free strip between rows that
+    # leads to no lane points at a lane the rows did not give; anywhere else it is a false detection.
+    paths = cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes])) if pairing.lanes else None
+    near = np.array(
+        [_marks_a_lane_not_found(mask, q, rows, paths, spacing) for q in pairing.unpaired_px], bool
+    )
+    return replace(
+        pairing,
+        unpaired_px=pairing.unpaired_px[near],
+        stray_px=pairing.unpaired_px[~near],
+        rows=rows,
+        row_width_px=pieces.width_px,
+    )
+
+
+def _marks_a_lane_not_found(
+    mask, point: np.ndarray, rows: list[Row], lanes: cKDTree | None, spacing: float
+) -> bool:
+    """Whether ``point`` stands at the mouth of a free strip between rows that leads to no lane:
+    within a spacing of a row end, and from there on into the field along that row the ground is
+    free with rows on both sides, and no lane's path comes near. (A detection at the end of the
+    longer of two rows marks the lane that begins further in, at the shorter row's end.)"""
+    ends = [(row.points_px[0], row.points_px[min(3, len(row.points_px) - 1)]) for row in rows]
+    ends += [(row.points_px[-1], row.points_px[max(-4, -len(row.points_px))]) for row in rows]
+    end, inner = min(ends, key=lambda e: float(np.linalg.norm(e[0] - point)))
+    if np.linalg.norm(end - point) > MARK_SPACINGS * spacing:
+        return False
+    inward = (inner - end) / max(float(np.linalg.norm(inner - end)), 1e-9)
+    across = np.array([-inward[1], inward[0]])
+    h, w = mask.shape
+    for t in np.linspace(0.5, 3.0, 6) * spacing:
+        p = point + t * inward
+        x, y = np.rint(p).astype(int)
+        if not (0 <= x < w and 0 <= y < h) or mask[y, x]:
+            return False
+        if not (row_beside(mask, p, across, spacing) and row_beside(mask, p, -across, spacing)):
+            return False
+        if lanes is not None and lanes.query(p)[0] < spacing / 2:
+            return False
+    return True
 
 
 def _spacing(pieces: list[Row], shape) -> float:

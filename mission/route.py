@@ -352,8 +352,9 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
         "lanes_covered_once": Check(covered, f"{len(set(driven))} of {n} lanes driven, {len(driven)} passes"),
         "no_lane_missed": Check(
             len(pairing.unpaired_px) == 0,
-            f"{len(pairing.unpaired_px)} waypoint(s) mark no lane end of the mask; "
-            f"{pairing.completed} lane(s) with an end no waypoint marks",
+            f"{len(pairing.unpaired_px)} waypoint(s) at a row end mark no lane end of the mask; "
+            f"{pairing.completed} lane(s) with an end no waypoint marks; "
+            f"{len(pairing.stray_px)} waypoint(s) near no row end ignored",
         ),
     }
     rover_px = 2 * grid.half_width_px
