@@ -4,7 +4,7 @@ onto the side of another block, or between rows of very different lengths.
 The free ground (the rover's half width off every row edge, inside the fence) is laid on a grid
 of cells; the way is the cheapest path over it from a turning radius out of one lane to a turning
 radius before the next, cells near a row costing more so that the way keeps to the middle of a
-passage. It is then smoothed over about a turning radius where that keeps it off the rows.
+passage. The rover then drives it as a chain of Dubins paths through poses along it.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from headland.mission.lane_path import densify, smooth
+from headland.mission.dubins import dubins_paths
+from headland.mission.lane_path import densify, resample, smooth
 
 MARGIN_PX = 0.5  # the grid keeps this much more than the half width off the drawn rows
 
@@ -75,19 +76,57 @@ class HeadlandGrid:
         return int(np.argmin(np.sum((self.xy - cell) ** 2, axis=1)))
 
 
-def headland_way(grid: HeadlandGrid, exit_pose, entry_pose, radius_px: float, blocked) -> np.ndarray | None:
-    """A way from a lane's exit (point, heading) to the next lane's entry, through the headland:
-    straight on for a turning radius, over the grid, and straight in for a turning radius. The
-    smoothest of a few that ``blocked`` (a path -> bool: over a row, out of the fence) lets
-    through; None if none is."""
+def headland_way(
+    grid: HeadlandGrid, exit_pose, entry_pose, radius_px: float, step_px: float, blocked
+) -> np.ndarray | None:
+    """A way from a lane's exit (point, heading) to the next lane's entry through the headland,
+    that ``blocked`` (a path -> bool: over a row, out of the fence) lets through; None if none is.
+
+    The grid's way, smoothed, gives poses every few turning radii; consecutive poses are joined
+    by the shortest Dubins path that is not blocked, so that the rover can drive every bend. Where
+    no such chain fits (a passage too tight to turn in), the smoothed way itself, bends and all.
+    """
     (p0, h0), (p1, h1) = exit_pose, entry_pose
     out, into = p0 + radius_px * h0, p1 - radius_px * h1
     middle = grid.way(out, into)
     if middle is None:
         return None
     way = densify(np.concatenate([[p0], [out], middle, [into], [p1]]), grid.cell)
+    guide = smooth(way, 2 * radius_px / grid.cell)
+    for every in (3.0, 2.0, 5.0, 1.5):
+        chain = _dubins_chain(guide, (p0, h0), (p1, h1), every * radius_px, radius_px, step_px, blocked)
+        if chain is not None:
+            return chain
     for window in (2 * radius_px, radius_px, radius_px / 2, 0.0):
         smoothed = smooth(way, window / grid.cell) if window else way
         if not blocked(smoothed):
-            return smoothed
+            return resample(smoothed, step_px)
     return None
+
+
+def _dubins_chain(guide, start, goal, every_px: float, radius_px: float, step_px: float, blocked):
+    """Dubins paths through poses every ``every_px`` along ``guide``, headed along it."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(guide, axis=0), axis=1))])
+    if s[-1] < 2 * every_px:
+        at = []
+    else:
+        at = np.linspace(0.0, s[-1], int(s[-1] // every_px) + 1)[1:-1]
+    poses = [(start[0], start[1])]
+    for a in at:
+        k = int(np.searchsorted(s, a))
+        k = min(max(k, 1), len(guide) - 1)
+        ahead = guide[min(k + 2, len(guide) - 1)] - guide[max(k - 2, 0)]
+        poses.append((guide[k], ahead / max(float(np.linalg.norm(ahead)), 1e-9)))
+    poses.append((goal[0], goal[1]))
+    pieces = []
+    for (a, ha), (b, hb) in zip(poses[:-1], poses[1:], strict=True):
+        for path in dubins_paths(
+            (a[0], a[1], math.atan2(ha[1], ha[0])), (b[0], b[1], math.atan2(hb[1], hb[0])), radius_px
+        ):
+            points = path.sample(step_px)[:, :2]
+            if not blocked(points):
+                pieces.append(points if not pieces else points[1:])
+                break
+        else:
+            return None
+    return np.concatenate(pieces)

@@ -21,7 +21,6 @@ from headland.mission.lane_path import (
     densify,
     end_direction,
     polyline_length,
-    resample,
     row_beside,
     simplify,
     smooth,
@@ -328,10 +327,11 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
         exit_pose,
         entry_pose,
         radius_px,
+        step_px,
         lambda w: grid.touches(w) or not _inside(fence, w).all(),
     )
     if way is not None:
-        return resample(way, step_px), p0, p1, True
+        return way, p0, p1, True
     shortest = dubins_paths((p0[0], p0[1], a0), (p1[0], p1[1], a1), radius_px)[0]
     return shortest.sample(step_px)[:, :2], p0, p1, False
 
