@@ -20,7 +20,8 @@ from scipy.spatial import cKDTree
 from headland.mission.lane_path import polyline_length, row_beside
 from headland.mission.rows import STEP_PX, Row, find_rows, row_pieces
 
-RAY_STEP_PX = 0.5
+RAY_STEP_PX = 1.0  # rows are drawn 3 px thick for the rays: a step of one cannot pass over one
+NEAR_PX = 40.0  # rays look this far first
 SAMPLE_EVERY = 2  # rays from every second centreline vertex (STEP_PX apart): about 4 px
 REACH_SPACINGS = 6.0  # a neighbour further than this across is another block, not a lane
 MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, not lanes
@@ -146,21 +147,19 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
     for k, row in enumerate(rows):
         cv2.polylines(ids, [np.rint(row.points_px).astype(np.int32).reshape(-1, 1, 2)], False, k + 1, 3)
     trees = [cKDTree(row.points_px) for row in rows]
-    t = np.arange(1.0, reach_px, RAY_STEP_PX)
     out = []
     for k, row in enumerate(rows):
         at = _samples(row, every)
         origin, normal = row.points_px[at], _normals(row.points_px)[at]
         sides = []
         for sign in (1.0, -1.0):
-            ray = np.rint(origin[:, None, :] + sign * t[None, :, None] * normal[:, None, :]).astype(int)
-            inside = (ray[..., 0] >= 0) & (ray[..., 0] < w) & (ray[..., 1] >= 0) & (ray[..., 1] < h)
-            seen = np.zeros(ray.shape[:2], np.int32)
-            seen[inside] = ids[ray[inside][:, 1], ray[inside][:, 0]]
-            other = (seen > 0) & (seen != k + 1)
-            first = np.argmax(other, axis=1)
-            hit = other[np.arange(len(at)), first]
-            neighbour = np.where(hit, seen[np.arange(len(at)), first] - 1, -1)
+            neighbour = _first_row_met(ids, origin, sign * normal, k + 1, 1.0, min(reach_px, NEAR_PX))
+            # Most rays meet a row within a few row spacings; only the others go on to the reach.
+            far = neighbour < 0
+            if far.any() and reach_px > NEAR_PX:
+                neighbour[far] = _first_row_met(
+                    ids, origin[far], sign * normal[far], k + 1, NEAR_PX, reach_px
+                )
             distance = np.full(len(at), np.inf)
             across = np.zeros((len(at), 2))
             for j in np.unique(neighbour[neighbour >= 0]):
@@ -171,6 +170,23 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
             sides.append((neighbour, distance, across))
         out.append(sides)
     return out
+
+
+def _first_row_met(
+    ids: np.ndarray, origin, direction, own: int, start_px: float, stop_px: float
+) -> np.ndarray:
+    """Index of the first row other than ``own`` (ids drawn 1-based) that each ray from ``origin``
+    along ``direction`` meets between ``start_px`` and ``stop_px``; -1 for none."""
+    h, w = ids.shape
+    t = np.arange(start_px, stop_px, RAY_STEP_PX)
+    ray = np.rint(origin[:, None, :] + t[None, :, None] * direction[:, None, :]).astype(int)
+    inside = (ray[..., 0] >= 0) & (ray[..., 0] < w) & (ray[..., 1] >= 0) & (ray[..., 1] < h)
+    seen = np.zeros(ray.shape[:2], np.int32)
+    seen[inside] = ids[ray[inside][:, 1], ray[inside][:, 0]]
+    other = (seen > 0) & (seen != own)
+    first = np.argmax(other, axis=1)
+    rows = np.arange(len(origin))
+    return np.where(other[rows, first], seen[rows, first] - 1, -1)
 
 
 def _beyond_ends(row: Row, points: np.ndarray) -> np.ndarray:
