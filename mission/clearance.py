@@ -98,10 +98,14 @@ class RowOutline:
         does is told without an exact look."""
         points = np.asarray(points_px, float).reshape(-1, 2)
         coarse = self.coarse_clearance(points)
-        if np.any(coarse < distance_px - RASTER_ERROR_PX):
+        if np.any(coarse < distance_px - RASTER_ERROR_PX):  # as touches_surely, on the same look-up
             return True
         look = coarse < distance_px + RASTER_ERROR_PX
         return bool(look.any() and np.any(self.clearance(points[look]) < distance_px))
+
+    def touches_surely(self, points_px: np.ndarray, distance_px: float) -> bool:
+        """Whether the drawn outline alone shows a point closer than ``distance_px`` to a row edge."""
+        return bool(np.any(self.coarse_clearance(points_px) < distance_px - RASTER_ERROR_PX))
 
     def least_clearance(self, points_px: np.ndarray) -> float:
         """The smallest distance from any of the points to a row edge."""

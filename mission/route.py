@@ -154,7 +154,11 @@ class _Field:
 
     def touches(self, points_px: np.ndarray) -> bool:
         """Whether the polyline comes closer to a row than half the rover width."""
-        return self.outline.touches(densify(np.asarray(points_px, float), CHECK_STEP_PX), self.half_width_px)
+        points = np.asarray(points_px, float)
+        # Its vertices first: most turns tried in a crowded headland cut a row there already.
+        if self.outline.touches_surely(points, self.half_width_px):
+            return True
+        return self.outline.touches(densify(points, CHECK_STEP_PX), self.half_width_px)
 
     def crossings(self, points_px: np.ndarray) -> int:
         """Samples of the polyline closer to a row than half the rover width."""
@@ -316,10 +320,12 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
             # Where the fence stops one side, the other goes on out: a row that sticks out beside
             # one lane is passed on that side.
             q0, q1 = p0 + min(out0, room0) * h0, p1 - min(out1, room1) * h1
+            # The straight runs out to the turn and back in from it are the rover's too.
+            if grid.touches(np.array([p0, q0])) or grid.touches(np.array([q1, p1])):
+                continue
             for path in dubins_paths((q0[0], q0[1], a0), (q1[0], q1[1], a1), radius_px):
                 points = path.sample(step_px)[:, :2]
-                # The straight runs out to the turn and back in from it are the rover's too.
-                if not grid.touches(np.concatenate([[p0], points, [p1]])) and _inside(fence, points).all():
+                if not grid.touches(points) and _inside(fence, points).all():
                     return points, q0, q1, True
     # A lane opening sideways onto the edge of the field or into a notch: around through the headland.
     way = headland_way(
