@@ -10,11 +10,13 @@ passage. The rover then drives it as a chain of Dubins paths through poses along
 from __future__ import annotations
 
 import math
+from functools import cached_property
 
 import cv2
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from headland.mission.dubins import dubins_paths
 from headland.mission.lane_path import densify, resample, smooth
@@ -28,7 +30,7 @@ class HeadlandGrid:
     def __init__(self, clearance: np.ndarray, origin_px: np.ndarray, half_width_px: float, fence: np.ndarray):
         """``clearance``: distance to the nearest row edge per pixel of a canvas whose pixel (0, 0)
         lies at mask pixel ``origin_px``."""
-        self.cell = max(1, int(round(half_width_px / 2)))
+        self.cell = max(1, int(round(0.75 * half_width_px)))
         self.origin = np.asarray(origin_px, float)
         small = clearance[:: self.cell, :: self.cell]
         h, w = small.shape
@@ -63,8 +65,16 @@ class HeadlandGrid:
         if not len(self.xy):
             return None
         a, b = self._nearest(start_px), self._nearest(goal_px)
-        _, previous = dijkstra(self.graph, directed=False, indices=a, return_predecessors=True)
-        if b != a and previous[b] < 0:
+        # A way round the end of a block may be a few times the straight distance; the search
+        # stops there first, and goes on over the whole headland only if it found nothing.
+        straight = float(np.linalg.norm(self.xy[a] - self.xy[b]))
+        for limit in (4.0 * straight + 50.0, np.inf):
+            _, previous = dijkstra(
+                self.graph, directed=False, indices=a, return_predecessors=True, limit=limit
+            )
+            if b == a or previous[b] >= 0:
+                break
+        else:
             return None
         path = [b]
         while path[-1] != a:
@@ -72,8 +82,11 @@ class HeadlandGrid:
         return self.xy[path[::-1]] * self.cell + self.origin
 
     def _nearest(self, point_px: np.ndarray) -> int:
-        cell = (np.asarray(point_px, float) - self.origin) / self.cell
-        return int(np.argmin(np.sum((self.xy - cell) ** 2, axis=1)))
+        return int(self._tree.query((np.asarray(point_px, float) - self.origin) / self.cell)[1])
+
+    @cached_property
+    def _tree(self) -> cKDTree:
+        return cKDTree(self.xy)
 
 
 def headland_way(

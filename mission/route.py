@@ -172,8 +172,10 @@ def field_fence(rows: np.ndarray, margin_px: float, tolerance_px: float) -> np.n
     The grown hull is the hull of a circle of the margin around every hull vertex (a Minkowski sum);
     its vertices are then thinned so that the polygon moves by no more than ``tolerance_px``.
     """
-    ys, xs = np.nonzero(rows)
-    hull = cv2.convexHull(np.stack([xs, ys], 1).astype(np.float32)).reshape(-1, 2).astype(float)
+    # The outer boundary of the rows has the same hull as all their pixels, from far fewer points.
+    contours, _ = cv2.findContours(np.asarray(rows, np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    points = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float32)
+    hull = cv2.convexHull(points).reshape(-1, 2).astype(float)
     angles = np.linspace(0, 2 * np.pi, 64, endpoint=False)
     circle = margin_px * np.stack([np.cos(angles), np.sin(angles)], 1)
     grown = cv2.convexHull((hull[:, None, :] + circle[None]).reshape(-1, 2).astype(np.float32))

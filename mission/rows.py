@@ -38,24 +38,44 @@ class Row:
 
 
 def thin(image: np.ndarray) -> np.ndarray:
-    """One-pixel-wide skeleton of a bool image (Zhang-Suen thinning, vectorised)."""
-    img = np.pad(image.astype(np.uint8), 1)
+    """One-pixel-wide skeleton of a bool image (Zhang-Suen thinning).
+
+    Works on the list of foreground pixels, not the whole canvas: a field of thin rows has few
+    of them, and each pass looks its eight neighbours up as one code in a table."""
+    img = np.pad(np.asarray(image, bool), 1).astype(np.uint8)
+    w = img.shape[1]
+    flat = img.ravel()
+    ring = np.array([-w, -w + 1, 1, w + 1, w, w - 1, -1, -w - 1])  # N, NE, E, SE, S, SW, W, NW
+    alive = np.flatnonzero(flat)
+    tables = (_deletable(first=True), _deletable(first=False))
     while True:
         changed = False
-        for first in (True, False):
-            n = _ring(img)
-            count = sum(x.astype(np.int8) for x in n)
-            p2, p4, p6, p8 = n[0], n[2], n[4], n[6]
-            if first:
-                side = ((p2 & p4 & p6) == 0) & ((p4 & p6 & p8) == 0)
-            else:
-                side = ((p2 & p4 & p8) == 0) & ((p2 & p6 & p8) == 0)
-            kill = (img[1:-1, 1:-1] == 1) & (count >= 2) & (count <= 6) & (_crossings(n) == 1) & side
-            if kill.any():
-                img[1:-1, 1:-1][kill] = 0
+        for table in tables:
+            code = np.zeros(len(alive), np.uint8)
+            for bit, offset in enumerate(ring):
+                code |= flat[alive + offset] << bit
+            kill = alive[table[code]]
+            if len(kill):
+                flat[kill] = 0
                 changed = True
+        alive = alive[flat[alive] == 1]
         if not changed:
             return img[1:-1, 1:-1].astype(bool)
+
+
+def _deletable(first: bool) -> np.ndarray:
+    """For each of the 256 neighbourhood codes (bit i = ring neighbour i, clockwise from north):
+    whether the centre pixel goes in the first or the second sub-pass of Zhang-Suen."""
+    codes = np.arange(256)
+    n = [(codes >> i) & 1 for i in range(8)]
+    count = sum(n)
+    crossings = sum((n[i] == 0) & (n[(i + 1) % 8] == 1) for i in range(8))
+    p2, p4, p6, p8 = n[0], n[2], n[4], n[6]
+    if first:
+        side = ((p2 & p4 & p6) == 0) & ((p4 & p6 & p8) == 0)
+    else:
+        side = ((p2 & p4 & p8) == 0) & ((p2 & p6 & p8) == 0)
+    return (count >= 2) & (count <= 6) & (crossings == 1) & side
 
 
 def _ring(p: np.ndarray) -> list[np.ndarray]:
