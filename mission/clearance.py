@@ -19,6 +19,7 @@ from headland.mission.rows import Row
 
 SAMPLE_PX = 1.0  # spacing of the edge points along each row
 RAY_STEP_PX = 0.5  # step of the rays that measure a row's reach from its centreline
+EDGE_PRECISION_PX = RAY_STEP_PX / 2  # a row edge is known to within half a ray step
 REACH_ROW_WIDTHS = 1.5  # how far out from the centreline a row's edge is looked for, in row widths
 RASTER_ERROR_PX = 2.0  # distances to the drawn outline are this close to the exact ones
 
@@ -122,12 +123,12 @@ class RowOutline:
         between the two centrelines off the middle of the strip. Points that do not lie between
         the two rows (past a row end) stay."""
         path = np.asarray(path_px, float).copy()
-        for _ in range(2):
+        for _ in range(3):
             (da, at_a), (db, at_b) = self._nearest_edge(path, rows[0]), self._nearest_edge(path, rows[1])
             toward_a, toward_b = _unit(at_a - path), _unit(at_b - path)
             between = np.sum(toward_a * toward_b, 1) < -0.7
             shift = np.clip((da - db) / 2, -max_shift_px, max_shift_px)
-            ok = between & np.isfinite(shift)
+            ok = between & np.isfinite(shift) & (da > 0) & (db > 0)  # where the rows touch, no middle
             path[ok] += shift[ok, None] * toward_a[ok]
         return path
 

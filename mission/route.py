@@ -14,7 +14,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 
-from headland.mission.clearance import RowOutline
+from headland.mission.clearance import EDGE_PRECISION_PX, RowOutline
 from headland.mission.dubins import dubins_paths
 from headland.mission.headland_path import HeadlandGrid, headland_way
 from headland.mission.lane_path import (
@@ -144,11 +144,13 @@ class _Field:
 
     def simplified(self, points_px: np.ndarray, tolerance_px: float) -> np.ndarray:
         """The path with fewest vertices within ``tolerance_px``, the tolerance tightened where
-        cutting a curve would take the rover closer to a row than the path itself goes."""
-        allowed = self.crossings(points_px)
+        cutting a curve would take the rover closer to a row than the path itself goes (or than
+        half its width, where the path keeps further off)."""
+        least = self.outline.least_clearance(densify(points_px, CHECK_STEP_PX))
+        floor = min(least, self.half_width_px) - 0.05
         while True:
             out = simplify(points_px, tolerance_px)
-            if tolerance_px < 0.05 or self.crossings(out) <= allowed:
+            if tolerance_px < 0.05 or self.outline.least_clearance(densify(out, CHECK_STEP_PX)) >= floor:
                 return out
             tolerance_px /= 2
 
@@ -159,11 +161,6 @@ class _Field:
         if self.outline.touches_surely(points, self.half_width_px):
             return True
         return self.outline.touches(densify(points, CHECK_STEP_PX), self.half_width_px)
-
-    def crossings(self, points_px: np.ndarray) -> int:
-        """Samples of the polyline closer to a row than half the rover width."""
-        samples = densify(np.asarray(points_px, float), CHECK_STEP_PX)
-        return int(np.count_nonzero(self.outline.closer_than(samples, self.half_width_px)))
 
 
 def field_fence(rows: np.ndarray, margin_px: float, tolerance_px: float) -> np.ndarray:
@@ -242,11 +239,15 @@ def plan_route(
     # Per lane, in driving order: the lane path and where the rover leaves / rejoins the headland.
     lanes = []
     for index, (entry, exit_), trace in zip(order, ends, traces, strict=True):
-        traced = outline.centred(smooth(trace, spacing_px), pairing.lanes[index].rows, spacing_px / 4)
+        between = pairing.lanes[index].rows
+        traced = outline.centred(densify(smooth(trace, spacing_px), CHECK_STEP_PX), between, spacing_px / 4)
         inward = end_direction(traced, True, spacing_px)
         outward = end_direction(traced, False, spacing_px)
         way_in, heading_in = grid.drive_out(entry, -inward, spacing_px, extra_px, reach_px, radius_px)
         way_out, heading_out = grid.drive_out(exit_, outward, spacing_px, extra_px, reach_px, radius_px)
+        # Where the way out still runs between the lane's two rows, it keeps to the middle too.
+        way_in = np.concatenate([outline.centred(way_in[:-1], between, spacing_px / 4), way_in[-1:]])
+        way_out = np.concatenate([outline.centred(way_out[:-1], between, spacing_px / 4), way_out[-1:]])
         lanes.append(
             (
                 index,
@@ -366,6 +367,9 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
         ),
     }
     rover_px = 2 * grid.half_width_px
+    # What the mask cannot tell apart is not a failure: an edge is known to EDGE_PRECISION_PX.
+    # (The planner itself keeps the full half width off the rows.)
+    touching_px = grid.half_width_px - EDGE_PRECISION_PX
     narrow = {}
     for lane in pairing.lanes:
         # Between the two rows' edges, measured from points down the lane: d(a) + d(b) is the gap
@@ -375,7 +379,7 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
             middle, row=lane.rows[1]
         )
         route.lane_width_m[lane.index] = round(float(free.min()) * route.m_per_px, 3)
-        if free.min() < rover_px:
+        if free.min() < 2 * touching_px:
             narrow[lane.index] = route.lane_width_m[lane.index]
     checks["rover_fits_lanes"] = Check(
         not narrow,
@@ -394,7 +398,7 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
         elif leg.kind == "turn":
             route.turn_clearance_m.append(room_m)
         # In a lane narrower than the rover every leg touches; rover_fits_lanes says so already.
-        if leg.lane not in narrow and least < grid.half_width_px:
+        if leg.lane not in narrow and least < touching_px:
             bad.append((i, leg.kind))
     detail = "no leg over a row"
     if bad:
