@@ -118,28 +118,41 @@ def headland_way(
 
 
 def _dubins_chain(guide, start, goal, every_px: float, radius_px: float, step_px: float, blocked):
-    """Dubins paths through poses every ``every_px`` along ``guide``, headed along it."""
+    """Dubins paths through poses every ``every_px`` along ``guide``, headed along it; where one
+    is blocked, through a pose half way between as well (a tight bend), a few times over."""
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(guide, axis=0), axis=1))])
-    if s[-1] < 2 * every_px:
-        at = []
-    else:
-        at = np.linspace(0.0, s[-1], int(s[-1] // every_px) + 1)[1:-1]
-    poses = [(start[0], start[1])]
-    for a in at:
-        k = int(np.searchsorted(s, a))
-        k = min(max(k, 1), len(guide) - 1)
+    count = max(int(s[-1] // every_px), 1)
+    ats = np.linspace(0.0, s[-1], count + 1)
+
+    def pose(at: float):
+        if at <= 0.0:
+            return start
+        if at >= s[-1]:
+            return goal
+        k = min(max(int(np.searchsorted(s, at)), 1), len(guide) - 1)
         ahead = guide[min(k + 2, len(guide) - 1)] - guide[max(k - 2, 0)]
-        poses.append((guide[k], ahead / max(float(np.linalg.norm(ahead)), 1e-9)))
-    poses.append((goal[0], goal[1]))
-    pieces = []
-    for (a, ha), (b, hb) in zip(poses[:-1], poses[1:], strict=True):
+        return guide[k], ahead / max(float(np.linalg.norm(ahead)), 1e-9)
+
+    def join(a_at: float, b_at: float, depth: int) -> np.ndarray | None:
+        (a, ha), (b, hb) = pose(a_at), pose(b_at)
         for path in dubins_paths(
             (a[0], a[1], math.atan2(ha[1], ha[0])), (b[0], b[1], math.atan2(hb[1], hb[0])), radius_px
         ):
             points = path.sample(step_px)[:, :2]
             if not blocked(points):
-                pieces.append(points if not pieces else points[1:])
-                break
-        else:
+                return points
+        if depth == 0 or b_at - a_at < radius_px:
             return None
+        middle = (a_at + b_at) / 2
+        first, second = join(a_at, middle, depth - 1), None
+        if first is not None:
+            second = join(middle, b_at, depth - 1)
+        return None if second is None else np.concatenate([first, second[1:]])
+
+    pieces = []
+    for a_at, b_at in zip(ats[:-1], ats[1:], strict=True):
+        piece = join(a_at, b_at, depth=2)
+        if piece is None:
+            return None
+        pieces.append(piece if not pieces else piece[1:])
     return np.concatenate(pieces)
