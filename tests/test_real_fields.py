@@ -2,7 +2,8 @@
 
 These are the fields where pairing the two headlands' waypoints went wrong even with the labelled
 ends: rows bent through 90 degrees (img104, img108), staggered row ends deep inside the field
-(img112, img145), wide strips where a row is missing (img100, img104), tight rows (img126).
+(img112, img145), wide strips where a row is missing (img100, img104), tight rows (img126), lanes
+that open onto the side of another block or a notch (img108, img114, img145).
 Skipped where ../shared/data is not beside the project.
 """
 
@@ -67,3 +68,15 @@ def test_a_staggered_curved_field_drives_every_labelled_lane_once(truth, tmp_pat
     assert max(room.values()) <= 70, room
     turns = sum(leg.kind == "turn" for leg in result.route.legs)
     assert len(result.report["clearance_cm"]["turns"]) == turns
+
+
+@pytest.mark.parametrize("name", ["img108", "img114", "img145"])
+def test_lanes_opening_onto_a_notch_or_the_field_edge_are_reached_through_the_headland(truth, name, tmp_path):
+    """img108, img114, img145: lanes that end against the side of another block or in a notch,
+    where no Dubins turn fits: the way there goes round through the headland, over no row."""
+    xy, labels = truth[name]
+    result = plan_mask(DATA / f"{name}.png", tmp_path / name, lambda _: (xy, labels), gsd_m=0.15)
+    score = score_route(result.route.legs, read_mask_png(DATA / f"{name}.png"), xy, labels)
+    assert score.driven == score.labelled and score.invented == 0
+    assert score.over_row == 0, f"{name}: {score.over_row} leg(s) over a row"
+    assert "turns_fit_headland" not in result.route.checks
