@@ -10,7 +10,8 @@ ends, no invented lane leg, no leg 1.5 px or more over row pixels. Per set and s
 fields right, labelled lanes driven, invented lane legs, legs over a row, plans that said every
 check passed but are wrong, right plans that reported a failed check other than a lane narrower
 than the rover, plans with such a lane (``rover_fits_lanes`` names it and its free width), and
-the route stage time (lanes + route, one thread). ``--out`` keeps each plan's folder (preview.png, report.json).
+the route stage time (lanes + route, one thread). ``--out`` keeps each plan's folder
+(preview.png, report.json).
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ def main() -> None:
 
     header = (
         f"{'set':18s} {'ends from':9s} {'right':>7s} {'lanes driven':>14s} {'invented':>8s} "
-        f"{'over row':>8s} {'ok, wrong':>9s} {'right, failed':>13s} {'too narrow':>10s} {'route s med':>11s} {'max':>6s}"
+        f"{'over row':>8s} {'ok, wrong':>9s} {'right, failed':>13s} {'too narrow':>10s} "
+        f"{'route s med':>11s} {'max':>6s}"
     )
     lines, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
