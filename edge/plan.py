@@ -179,6 +179,7 @@ def plan_mask(
             "waypoints": len(xy),
             "lanes": len(pairing.lanes),
             "unpaired_waypoints": len(pairing.unpaired_px),
+            "stray_waypoints": len(pairing.stray_px),
             "completed_lanes": pairing.completed,
             "turns": sum(leg.kind == "turn" for leg in route.legs),
             "mission_items": len(mission),
@@ -195,6 +196,8 @@ def plan_mask(
             "lanes": {str(k): round(v * 100, 1) for k, v in sorted(route.lane_clearance_m.items())},
             "turns": [round(v * 100, 1) for v in route.turn_clearance_m],
         },
+        # Least width between the two rows' edges along each lane: the rover needs its own width.
+        "free_width_cm": {str(k): round(v * 100, 1) for k, v in sorted(route.lane_width_m.items())},
         "rover": asdict(rover),
         "source": source or {},
         "timings_s": timings,

@@ -11,16 +11,17 @@ takes the label of the waypoint nearest it; ends that no waypoint marks are repo
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import polyline_length
+from headland.mission.lane_path import polyline_length, row_beside
 from headland.mission.rows import STEP_PX, Row, find_rows, row_pieces
 
-RAY_STEP_PX = 0.5
+RAY_STEP_PX = 1.0  # rows are drawn 3 px thick for the rays: a step of one cannot pass over one
+NEAR_PX = 40.0  # rays look this far first
 SAMPLE_EVERY = 2  # rays from every second centreline vertex (STEP_PX apart): about 4 px
 REACH_SPACINGS = 6.0  # a neighbour further than this across is another block, not a lane
 MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, not lanes
@@ -50,10 +51,13 @@ class Lane:
 @dataclass(frozen=True)
 class LanePairing:
     lanes: list[Lane]
-    unpaired_px: np.ndarray  # (M, 2) waypoints that mark no lane end
+    unpaired_px: np.ndarray  # (M, 2) waypoints at a row end that mark no lane end: a lane not found
     spacing_px: float  # median distance between neighbouring rows
     completed: int = 0  # lanes with an end that no waypoint marks
     inferred_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # those ends
+    rows: list[Row] = field(default_factory=list)  # the rows the lanes lie between (Lane.rows)
+    stray_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # waypoints near no row end
+    row_width_px: float = 0.0  # mean width of a row
 
 
 def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePairing:
@@ -64,8 +68,50 @@ def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePair
     spacing = _spacing(find_rows(pieces, spacing_px=0.0), mask.shape)  # no gap bridged yet
     if not np.isfinite(spacing):
         return LanePairing([], xy, spacing)
-    paths = _lane_paths(find_rows(pieces, spacing), mask.shape, spacing)
-    return _named_by_waypoints(_ordered(paths), xy, np.asarray(labels), spacing)
+    rows = find_rows(pieces, spacing)
+    pairing = _named_by_waypoints(
+        _ordered(_lane_paths(rows, mask.shape, spacing)), xy, np.asarray(labels), spacing
+    )
+    # A waypoint that marks no lane end but stands at the mouth of a free strip between rows that
+    # leads to no lane points at a lane the rows did not give; anywhere else it is a false detection.
+    paths = cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes])) if pairing.lanes else None
+    near = np.array(
+        [_marks_a_lane_not_found(mask, q, rows, paths, spacing) for q in pairing.unpaired_px], bool
+    )
+    return replace(
+        pairing,
+        unpaired_px=pairing.unpaired_px[near],
+        stray_px=pairing.unpaired_px[~near],
+        rows=rows,
+        row_width_px=pieces.width_px,
+    )
+
+
+def _marks_a_lane_not_found(
+    mask, point: np.ndarray, rows: list[Row], lanes: cKDTree | None, spacing: float
+) -> bool:
+    """Whether ``point`` stands at the mouth of a free strip between rows that leads to no lane:
+    within a spacing of a row end, and from there on into the field along that row the ground is
+    free with rows on both sides, and no lane's path comes near. (A detection at the end of the
+    longer of two rows marks the lane that begins further in, at the shorter row's end.)"""
+    ends = [(row.points_px[0], row.points_px[min(3, len(row.points_px) - 1)]) for row in rows]
+    ends += [(row.points_px[-1], row.points_px[max(-4, -len(row.points_px))]) for row in rows]
+    end, inner = min(ends, key=lambda e: float(np.linalg.norm(e[0] - point)))
+    if np.linalg.norm(end - point) > MARK_SPACINGS * spacing:
+        return False
+    inward = (inner - end) / max(float(np.linalg.norm(inner - end)), 1e-9)
+    across = np.array([-inward[1], inward[0]])
+    h, w = mask.shape
+    for t in np.linspace(0.5, 3.0, 6) * spacing:
+        p = point + t * inward
+        x, y = np.rint(p).astype(int)
+        if not (0 <= x < w and 0 <= y < h) or mask[y, x]:
+            return False
+        if not (row_beside(mask, p, across, spacing) and row_beside(mask, p, -across, spacing)):
+            return False
+        if lanes is not None and lanes.query(p)[0] < spacing / 2:
+            return False
+    return True
 
 
 def _spacing(pieces: list[Row], shape) -> float:
@@ -101,21 +147,19 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
     for k, row in enumerate(rows):
         cv2.polylines(ids, [np.rint(row.points_px).astype(np.int32).reshape(-1, 1, 2)], False, k + 1, 3)
     trees = [cKDTree(row.points_px) for row in rows]
-    t = np.arange(1.0, reach_px, RAY_STEP_PX)
     out = []
     for k, row in enumerate(rows):
         at = _samples(row, every)
         origin, normal = row.points_px[at], _normals(row.points_px)[at]
         sides = []
         for sign in (1.0, -1.0):
-            ray = np.rint(origin[:, None, :] + sign * t[None, :, None] * normal[:, None, :]).astype(int)
-            inside = (ray[..., 0] >= 0) & (ray[..., 0] < w) & (ray[..., 1] >= 0) & (ray[..., 1] < h)
-            seen = np.zeros(ray.shape[:2], np.int32)
-            seen[inside] = ids[ray[inside][:, 1], ray[inside][:, 0]]
-            other = (seen > 0) & (seen != k + 1)
-            first = np.argmax(other, axis=1)
-            hit = other[np.arange(len(at)), first]
-            neighbour = np.where(hit, seen[np.arange(len(at)), first] - 1, -1)
+            neighbour = _first_row_met(ids, origin, sign * normal, k + 1, 1.0, min(reach_px, NEAR_PX))
+            # Most rays meet a row within a few row spacings; only the others go on to the reach.
+            far = neighbour < 0
+            if far.any() and reach_px > NEAR_PX:
+                neighbour[far] = _first_row_met(
+                    ids, origin[far], sign * normal[far], k + 1, NEAR_PX, reach_px
+                )
             distance = np.full(len(at), np.inf)
             across = np.zeros((len(at), 2))
             for j in np.unique(neighbour[neighbour >= 0]):
@@ -126,6 +170,23 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
             sides.append((neighbour, distance, across))
         out.append(sides)
     return out
+
+
+def _first_row_met(
+    ids: np.ndarray, origin, direction, own: int, start_px: float, stop_px: float
+) -> np.ndarray:
+    """Index of the first row other than ``own`` (ids drawn 1-based) that each ray from ``origin``
+    along ``direction`` meets between ``start_px`` and ``stop_px``; -1 for none."""
+    h, w = ids.shape
+    t = np.arange(start_px, stop_px, RAY_STEP_PX)
+    ray = np.rint(origin[:, None, :] + t[None, :, None] * direction[:, None, :]).astype(int)
+    inside = (ray[..., 0] >= 0) & (ray[..., 0] < w) & (ray[..., 1] >= 0) & (ray[..., 1] < h)
+    seen = np.zeros(ray.shape[:2], np.int32)
+    seen[inside] = ids[ray[inside][:, 1], ray[inside][:, 0]]
+    other = (seen > 0) & (seen != own)
+    first = np.argmax(other, axis=1)
+    rows = np.arange(len(origin))
+    return np.where(other[rows, first], seen[rows, first] - 1, -1)
 
 
 def _beyond_ends(row: Row, points: np.ndarray) -> np.ndarray:

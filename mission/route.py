@@ -14,10 +14,23 @@ from functools import cached_property
 import cv2
 import numpy as np
 
+from headland.mission.clearance import EDGE_PRECISION_PX, RowOutline
 from headland.mission.dubins import dubins_paths
-from headland.mission.lane_path import densify, end_direction, polyline_length, row_beside, simplify, smooth
+from headland.mission.headland_path import HeadlandGrid, headland_way
+from headland.mission.lane_path import (
+    densify,
+    end_direction,
+    polyline_length,
+    row_beside,
+    simplify,
+    smooth,
+)
 from headland.mission.lanes import LanePairing, lane_order, lanes_to_skip
 from headland.mission.rover import RoverConfig
+
+# Legs are checked at points this far apart: the distance to the smoothed rows dips less than
+# a tenth of a pixel between them.
+CHECK_STEP_PX = 1.0
 
 
 @dataclass
@@ -44,8 +57,9 @@ class Route:
     fence_px: np.ndarray  # (M, 2) inclusion polygon
     m_per_px: float
     checks: dict[str, Check] = field(default_factory=dict)
-    # Least room between the rover's side and a row pixel, m: per lane (by index) and per turn.
+    # Least room between the rover's side and a row edge, m: per lane (by index) and per turn.
     lane_clearance_m: dict[int, float] = field(default_factory=dict)
+    lane_width_m: dict[int, float] = field(default_factory=dict)  # least free width between the rows
     turn_clearance_m: list[float] = field(default_factory=list)
 
     def length_m(self, kinds: tuple[str, ...] = ("lane", "exit", "entry", "turn")) -> float:
@@ -65,16 +79,18 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 class _Field:
-    """Distance to the nearest row pixel, on a canvas padded around the mask for the headlands."""
+    """The rows as the rover meets them (``RowOutline``) and the raw row pixels, for the headlands."""
 
-    def __init__(self, rows: np.ndarray, pad_px: int, half_width_px: float):
-        self.pad = pad_px
-        self.half_width_px = half_width_px
-        h, w = rows.shape
-        free = np.ones((h + 2 * pad_px, w + 2 * pad_px), np.uint8)
-        free[pad_px : pad_px + h, pad_px : pad_px + w] = ~np.asarray(rows, bool)
-        self.row_distance = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    def __init__(self, rows: np.ndarray, outline: RowOutline, half_width_px: float, fence: np.ndarray):
         self.rows = rows
+        self.outline = outline
+        self.half_width_px = half_width_px
+        self.fence = fence
+
+    @cached_property
+    def headland(self) -> HeadlandGrid:
+        """The free ground of the headlands, for the turns no Dubins path fits (built on first use)."""
+        return HeadlandGrid(self.outline.coarse_px, self.outline.origin_px, self.half_width_px, self.fence)
 
     @cached_property
     def row_xy(self) -> np.ndarray:
@@ -89,15 +105,9 @@ class _Field:
         between = (offset > lo + 1.0) & (offset < hi - 1.0)
         return float(np.max(self.row_xy[between] @ outward)) if between.any() else -math.inf
 
-    def _canvas(self, points_px: np.ndarray) -> np.ndarray:
-        """Canvas (x, y) pixel of each point."""
-        xy = np.rint(np.asarray(points_px, float) + self.pad).astype(int)
-        return np.clip(xy, 0, np.array(self.row_distance.shape[::-1]) - 1)
-
     def clearance(self, points_px: np.ndarray) -> np.ndarray:
-        """Distance (px) from each point to the nearest row pixel."""
-        xy = self._canvas(points_px)
-        return self.row_distance[xy[:, 1], xy[:, 0]]
+        """Distance (px) from each point to the nearest row edge."""
+        return self.outline.clearance(points_px)
 
     def drive_out(self, start, heading, spacing_px, extra_px, max_px, radius_px):
         """The way from a lane end out of the rows, and the heading there.
@@ -121,7 +131,7 @@ class _Field:
             ):
                 break
             options = np.stack([cos * h[0] - sin * h[1], sin * h[0] + cos * h[1]], 1)
-            room = self.clearance(p + 0.5 * spacing_px * options)
+            room = self.outline.coarse_clearance(p + 0.5 * spacing_px * options)
             straight = len(fan) // 2
             # Straight on while that keeps the rover near the middle; else the roomiest way.
             keep = room[straight] >= min(room.max(), 0.4 * spacing_px)
@@ -132,26 +142,25 @@ class _Field:
         points.append(p + extra_px * h)
         return np.array(points), h
 
-    def _too_close(self, points_px: np.ndarray) -> np.ndarray:
-        """Canvas (x, y) of the samples, every half pixel, closer to a row than half the rover width."""
-        xy = self._canvas(densify(np.asarray(points_px, float), 0.5))
-        return xy[self.row_distance[xy[:, 1], xy[:, 0]] < self.half_width_px]
+    def simplified(self, points_px: np.ndarray, tolerance_px: float) -> np.ndarray:
+        """The path with fewest vertices within ``tolerance_px``, the tolerance tightened where
+        cutting a curve would take the rover closer to a row than the path itself goes (or than
+        half its width, where the path keeps further off)."""
+        least = self.outline.least_clearance(densify(points_px, CHECK_STEP_PX))
+        floor = min(least, self.half_width_px) - 0.05
+        while True:
+            out = simplify(points_px, tolerance_px)
+            if tolerance_px < 0.05 or self.outline.least_clearance(densify(out, CHECK_STEP_PX)) >= floor:
+                return out
+            tolerance_px /= 2
 
-    def crossings(self, points_px: np.ndarray) -> int:
-        """Samples of the polyline, every half pixel, closer to a row than half the rover width."""
-        return len(self._too_close(points_px))
-
-    def too_narrow(self, points_px: np.ndarray, radius_px: float) -> bool:
-        """Whether, where the polyline comes too close to a row, no point within ``radius_px`` is
-        far enough from every row either: the strip is narrower than the rover, not the path off."""
-        r = max(int(np.ceil(radius_px)), 1)
-        for x, y in self._too_close(points_px):
-            if (
-                self.row_distance[max(y - r, 0) : y + r + 1, max(x - r, 0) : x + r + 1].max()
-                < self.half_width_px
-            ):
-                return True
-        return False
+    def touches(self, points_px: np.ndarray) -> bool:
+        """Whether the polyline comes closer to a row than half the rover width."""
+        points = np.asarray(points_px, float)
+        # Its vertices first: most turns tried in a crowded headland cut a row there already.
+        if self.outline.touches_surely(points, self.half_width_px):
+            return True
+        return self.outline.touches(densify(points, CHECK_STEP_PX), self.half_width_px)
 
 
 def field_fence(rows: np.ndarray, margin_px: float, tolerance_px: float) -> np.ndarray:
@@ -160,8 +169,10 @@ def field_fence(rows: np.ndarray, margin_px: float, tolerance_px: float) -> np.n
     The grown hull is the hull of a circle of the margin around every hull vertex (a Minkowski sum);
     its vertices are then thinned so that the polygon moves by no more than ``tolerance_px``.
     """
-    ys, xs = np.nonzero(rows)
-    hull = cv2.convexHull(np.stack([xs, ys], 1).astype(np.float32)).reshape(-1, 2).astype(float)
+    # The outer boundary of the rows has the same hull as all their pixels, from far fewer points.
+    contours, _ = cv2.findContours(np.asarray(rows, np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    points = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float32)
+    hull = cv2.convexHull(points).reshape(-1, 2).astype(float)
     angles = np.linspace(0, 2 * np.pi, 64, endpoint=False)
     circle = margin_px * np.stack([np.cos(angles), np.sin(angles)], 1)
     grown = cv2.convexHull((hull[:, None, :] + circle[None]).reshape(-1, 2).astype(np.float32))
@@ -214,8 +225,9 @@ def plan_route(
 
     margin_px = rover.fence_margin_m * px
     reach_px = 2 * radius_px + 2 * spacing_px
-    grid = _Field(rows, pad_px=int(math.ceil(margin_px + reach_px)) + 4, half_width_px=half_width_px)
     fence = field_fence(rows, margin_px, tolerance_px=max(0.25 * px, 1.0))
+    outline = RowOutline(pairing.rows, rows, pairing.row_width_px, spacing_px, pad_px=int(margin_px) + 4)
+    grid = _Field(rows, outline, half_width_px, fence)
     extra_px = 0.5 * px  # past the last row end, so the turn starts with the whole rover out
 
     traces = []
@@ -227,19 +239,23 @@ def plan_route(
     # Per lane, in driving order: the lane path and where the rover leaves / rejoins the headland.
     lanes = []
     for index, (entry, exit_), trace in zip(order, ends, traces, strict=True):
-        traced = smooth(trace, spacing_px)
+        between = pairing.lanes[index].rows
+        traced = outline.centred(densify(smooth(trace, spacing_px), CHECK_STEP_PX), between, spacing_px / 4)
         inward = end_direction(traced, True, spacing_px)
         outward = end_direction(traced, False, spacing_px)
         way_in, heading_in = grid.drive_out(entry, -inward, spacing_px, extra_px, reach_px, radius_px)
         way_out, heading_out = grid.drive_out(exit_, outward, spacing_px, extra_px, reach_px, radius_px)
+        # Where the way out still runs between the lane's two rows, it keeps to the middle too.
+        way_in = np.concatenate([outline.centred(way_in[:-1], between, spacing_px / 4), way_in[-1:]])
+        way_out = np.concatenate([outline.centred(way_out[:-1], between, spacing_px / 4), way_out[-1:]])
         lanes.append(
             (
                 index,
-                simplify(traced, rover.path_tolerance_m * px),
+                grid.simplified(traced, rover.path_tolerance_m * px),
                 -heading_in,
                 heading_out,
-                simplify(way_in[::-1], rover.path_tolerance_m * px),
-                simplify(way_out, rover.path_tolerance_m * px),
+                grid.simplified(way_in[::-1], rover.path_tolerance_m * px),
+                grid.simplified(way_out, rover.path_tolerance_m * px),
             )
         )
 
@@ -307,10 +323,24 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
             # Where the fence stops one side, the other goes on out: a row that sticks out beside
             # one lane is passed on that side.
             q0, q1 = p0 + min(out0, room0) * h0, p1 - min(out1, room1) * h1
+            # The straight runs out to the turn and back in from it are the rover's too.
+            if grid.touches(np.array([p0, q0])) or grid.touches(np.array([q1, p1])):
+                continue
             for path in dubins_paths((q0[0], q0[1], a0), (q1[0], q1[1], a1), radius_px):
                 points = path.sample(step_px)[:, :2]
-                if grid.crossings(points) == 0 and _inside(fence, points).all():
+                if not grid.touches(points) and _inside(fence, points).all():
                     return points, q0, q1, True
+    # A lane opening sideways onto the edge of the field or into a notch: around through the headland.
+    way = headland_way(
+        grid.headland,
+        exit_pose,
+        entry_pose,
+        radius_px,
+        step_px,
+        lambda w: grid.touches(w) or not _inside(fence, w).all(),
+    )
+    if way is not None:
+        return way, p0, p1, True
     shortest = dubins_paths((p0[0], p0[1], a0), (p1[0], p1[1], a1), radius_px)[0]
     return shortest.sample(step_px)[:, :2], p0, p1, False
 
@@ -331,34 +361,48 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
         "lanes_covered_once": Check(covered, f"{len(set(driven))} of {n} lanes driven, {len(driven)} passes"),
         "no_lane_missed": Check(
             len(pairing.unpaired_px) == 0,
-            f"{len(pairing.unpaired_px)} waypoint(s) mark no lane end of the mask; "
-            f"{pairing.completed} lane(s) with an end no waypoint marks",
+            f"{len(pairing.unpaired_px)} waypoint(s) at a row end mark no lane end of the mask; "
+            f"{pairing.completed} lane(s) with an end no waypoint marks; "
+            f"{len(pairing.stray_px)} waypoint(s) near no row end ignored",
         ),
     }
-    crossing = []
+    rover_px = 2 * grid.half_width_px
+    # What the mask cannot tell apart is not a failure: an edge is known to EDGE_PRECISION_PX.
+    # (The planner itself keeps the full half width off the rows.)
+    touching_px = grid.half_width_px - EDGE_PRECISION_PX
+    narrow = {}
+    for lane in pairing.lanes:
+        # Between the two rows' edges, measured from points down the lane: d(a) + d(b) is the gap
+        # wherever the point lies across it.
+        middle = densify(lane.path_px, 1.0)
+        free = grid.outline.clearance(middle, row=lane.rows[0]) + grid.outline.clearance(
+            middle, row=lane.rows[1]
+        )
+        route.lane_width_m[lane.index] = round(float(free.min()) * route.m_per_px, 3)
+        if free.min() < 2 * touching_px:
+            narrow[lane.index] = route.lane_width_m[lane.index]
+    checks["rover_fits_lanes"] = Check(
+        not narrow,
+        "the rover fits every lane"
+        if not narrow
+        else f"narrower than the rover ({rover_px * route.m_per_px:.2f} m): "
+        + ", ".join(f"lane {k} ({w:.2f} m free)" for k, w in sorted(narrow.items())),
+    )
+    bad = []
     for i, leg in enumerate(route.legs):
-        # Samples every half pixel: closer to a row than half the rover width is a crossing.
-        distance = grid.clearance(densify(leg.points_px, 0.5))
-        crossing.append((i, leg.kind, int(np.count_nonzero(distance < grid.half_width_px))))
-        room_m = round((float(distance.min()) - grid.half_width_px) * route.m_per_px, 3)
+        # Closer to a row edge than half the rover width is a crossing.
+        least = grid.outline.least_clearance(densify(leg.points_px, CHECK_STEP_PX))
+        room_m = round((least - grid.half_width_px) * route.m_per_px, 3)
         if leg.kind == "lane":
             route.lane_clearance_m[leg.lane] = room_m
         elif leg.kind == "turn":
             route.turn_clearance_m.append(room_m)
-    bad = [(i, kind, c) for i, kind, c in crossing if c]
+        # In a lane narrower than the rover every leg touches; rover_fits_lanes says so already.
+        if leg.lane not in narrow and least < touching_px:
+            bad.append((i, leg.kind))
     detail = "no leg over a row"
     if bad:
         detail = f"{len(bad)} leg(s) over a row, first: leg {bad[0][0]} ({bad[0][1]})"
-        narrow = sorted(
-            {
-                route.legs[i].lane
-                for i, kind, _ in bad
-                if kind == "lane" and grid.too_narrow(route.legs[i].points_px, pairing.spacing_px / 2)
-            }
-        )
-        if narrow:
-            rover_m = 2 * grid.half_width_px * route.m_per_px
-            detail += f"; the free strip is narrower than the rover ({rover_m:.2f} m) in lane(s) {narrow}"
     checks["no_row_crossing"] = Check(not bad, detail)
     tightest = min(
         (_tightest_radius(leg.points_px) for leg in route.legs if leg.kind == "turn"), default=math.inf

@@ -16,7 +16,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import polyline_length, smooth
+from headland.mission.lane_path import polyline_length, resample, smooth
 
 STEP_PX = 2.0  # spacing of the centreline vertices
 MIN_PIECE_PX = 4.0  # skeleton branches shorter than this are spurs of a blobby row end
@@ -38,24 +38,44 @@ class Row:
 
 
 def thin(image: np.ndarray) -> np.ndarray:
-    """One-pixel-wide skeleton of a bool image (Zhang-Suen thinning, vectorised)."""
-    img = np.pad(image.astype(np.uint8), 1)
+    """One-pixel-wide skeleton of a bool image (Zhang-Suen thinning).
+
+    Works on the list of foreground pixels, not the whole canvas: a field of thin rows has few
+    of them, and each pass looks its eight neighbours up as one code in a table."""
+    img = np.pad(np.asarray(image, bool), 1).astype(np.uint8)
+    w = img.shape[1]
+    flat = img.ravel()
+    ring = np.array([-w, -w + 1, 1, w + 1, w, w - 1, -1, -w - 1])  # N, NE, E, SE, S, SW, W, NW
+    alive = np.flatnonzero(flat)
+    tables = (_deletable(first=True), _deletable(first=False))
     while True:
         changed = False
-        for first in (True, False):
-            n = _ring(img)
-            count = sum(x.astype(np.int8) for x in n)
-            p2, p4, p6, p8 = n[0], n[2], n[4], n[6]
-            if first:
-                side = ((p2 & p4 & p6) == 0) & ((p4 & p6 & p8) == 0)
-            else:
-                side = ((p2 & p4 & p8) == 0) & ((p2 & p6 & p8) == 0)
-            kill = (img[1:-1, 1:-1] == 1) & (count >= 2) & (count <= 6) & (_crossings(n) == 1) & side
-            if kill.any():
-                img[1:-1, 1:-1][kill] = 0
+        for table in tables:
+            code = np.zeros(len(alive), np.uint8)
+            for bit, offset in enumerate(ring):
+                code |= flat[alive + offset] << bit
+            kill = alive[table[code]]
+            if len(kill):
+                flat[kill] = 0
                 changed = True
+        alive = alive[flat[alive] == 1]
         if not changed:
             return img[1:-1, 1:-1].astype(bool)
+
+
+def _deletable(first: bool) -> np.ndarray:
+    """For each of the 256 neighbourhood codes (bit i = ring neighbour i, clockwise from north):
+    whether the centre pixel goes in the first or the second sub-pass of Zhang-Suen."""
+    codes = np.arange(256)
+    n = [(codes >> i) & 1 for i in range(8)]
+    count = sum(n)
+    crossings = sum((n[i] == 0) & (n[(i + 1) % 8] == 1) for i in range(8))
+    p2, p4, p6, p8 = n[0], n[2], n[4], n[6]
+    if first:
+        side = ((p2 & p4 & p6) == 0) & ((p4 & p6 & p8) == 0)
+    else:
+        side = ((p2 & p4 & p8) == 0) & ((p2 & p6 & p8) == 0)
+    return (count >= 2) & (count <= 6) & (crossings == 1) & side
 
 
 def _ring(p: np.ndarray) -> list[np.ndarray]:
@@ -260,9 +280,4 @@ def _lengthened(chain: np.ndarray, by_px: float) -> np.ndarray:
 
 def _resample(points: np.ndarray, step_px: float) -> np.ndarray:
     """Vertices every ``step_px`` along a pixel chain, smoothed over the pixel staircase."""
-    if len(points) < 3:
-        return points
-    smoothed = smooth(points, 5)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(smoothed, axis=0), axis=1))])
-    at = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step_px)) + 1, 2))
-    return np.stack([np.interp(at, s, smoothed[:, d]) for d in (0, 1)], 1)
+    return points if len(points) < 3 else resample(smooth(points, 5), step_px)
