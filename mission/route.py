@@ -131,7 +131,7 @@ class _Field:
             ):
                 break
             options = np.stack([cos * h[0] - sin * h[1], sin * h[0] + cos * h[1]], 1)
-            room = self.outline.coarse_clearance(p + 0.5 * spacing_px * options)
+            room = self.outline.clearance(p + 0.5 * spacing_px * options)
             straight = len(fan) // 2
             # Straight on while that keeps the rover near the middle; else the roomiest way.
             keep = room[straight] >= min(room.max(), 0.4 * spacing_px)
@@ -147,7 +147,7 @@ class _Field:
         cutting a curve would take the rover closer to a row than the path itself goes (or than
         half its width, where the path keeps further off)."""
         least = self.outline.least_clearance(densify(points_px, CHECK_STEP_PX))
-        floor = min(least, self.half_width_px) - 0.05
+        floor = min(least, self.half_width_px) - 0.01
         while True:
             out = simplify(points_px, tolerance_px)
             if tolerance_px < 0.05 or self.outline.least_clearance(densify(out, CHECK_STEP_PX)) >= floor:
