@@ -131,7 +131,7 @@ class _Field:
             ):
                 break
             options = np.stack([cos * h[0] - sin * h[1], sin * h[0] + cos * h[1]], 1)
-            room = self.outline.clearance(p + 0.5 * spacing_px * options)
+            room = self.outline.coarse_clearance(p + 0.5 * spacing_px * options)
             straight = len(fan) // 2
             # Straight on while that keeps the rover near the middle; else the roomiest way.
             keep = room[straight] >= min(room.max(), 0.4 * spacing_px)
