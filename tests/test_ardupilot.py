@@ -96,7 +96,7 @@ def test_the_example_is_driven_in_auto_as_planned(example):
     result, rows, geo, rover = example
     drive = drive_route(
         result.route, rows, geo.pixel_to_lonlat, geo.lonlat_to_pixel, rover, recommended_params(rover),
-        timeout_wall=480.0,
+        speedup=20.0, timeout_wall=480.0,  # lockstep simulation: a faster clock, the same physics
     )  # fmt: skip
     assert drive.drive.complete, drive.drive.texts[-5:]
     score = drive.score

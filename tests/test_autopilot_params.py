@@ -2,9 +2,16 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from headland.edge.georef import GeoTransformer
+from headland.edge.labelled import read_waypoints
+from headland.edge.mask_io import read_mask
+from headland.edge.plan import plan_mask
 from headland.mission.autopilot import misfits, recommended_params
+from headland.mission.items import Command
+from headland.mission.mission_items import MIN_WAYPOINT_SPACING_M, mission_items
 from headland.mission.rover import RoverConfig, load_autopilot_params, load_rover_config
 
 EXAMPLE_ROVER = Path(__file__).resolve().parents[1] / "examples" / "rover.toml"
@@ -52,3 +59,20 @@ def test_autopilot_table_errors_name_the_key(tmp_path):
         load_autopilot_params(path)
     assert load_rover_config(path) == RoverConfig()  # the [autopilot] table is not a rover setting
     assert load_autopilot_params(None) == {}
+
+
+def test_waypoints_are_never_closer_than_the_autopilot_can_follow(tmp_path):
+    """Turns traced every 0.5 m become waypoints at least MIN_WAYPOINT_SPACING_M apart; lane ends stay."""
+    example = EXAMPLE_ROVER.parent / "vineyard.tif"
+    xy, labels = read_waypoints(example.parent)["vineyard"]
+    rover = RoverConfig(turn_step_m=0.5)
+    result = plan_mask(example, tmp_path / "plan", lambda rows: (xy, labels), rover)
+    to_lonlat = GeoTransformer(read_mask(example).georef).pixel_to_lonlat
+    items = mission_items(result.route, to_lonlat, rover)
+    lonlat = np.array([(it.lon, it.lat) for it in items[2:] if it.command == Command.NAV_WAYPOINT])
+    metres = lonlat * [111_320 * np.cos(np.radians(lonlat[0, 1])), 110_950]
+    assert np.linalg.norm(np.diff(metres, axis=0), axis=1).min() >= MIN_WAYPOINT_SPACING_M * 0.99
+    for leg in result.route.legs:
+        if leg.kind == "lane":  # where the implement switches: exactly where the plan has it
+            for end in to_lonlat(leg.points_px[[0, -1]]):
+                assert np.abs(lonlat - end).sum(axis=1).min() < 1e-9
