@@ -226,12 +226,13 @@ PixelsAndGeoref = tuple[np.ndarray, np.ndarray | None, Georef | None, tuple[int,
 
 
 @contextmanager
-def _opened(path: Path, driver: str, kind: str) -> Iterator[rasterio.DatasetReader]:
-    """The file opened by GDAL with our options; GDAL's errors as a MaskError naming the reason."""
+def _opened(path: Path, driver: str, kind: str, **options: str) -> Iterator[rasterio.DatasetReader]:
+    """The file opened by GDAL with our options (and open ``options``); GDAL's errors as a MaskError
+    naming the reason."""
     try:
         with rasterio.Env(**_GDAL_OPTIONS), warnings.catch_warnings():
             warnings.simplefilter("ignore", NotGeoreferencedWarning)  # a plain PNG is told by None below
-            with rasterio.open(path, driver=driver) as src:
+            with rasterio.open(path, driver=driver, **options) as src:
                 yield src
     except RasterioError as err:
         raise MaskError(
@@ -260,8 +261,22 @@ def _read_gdal(
         if shape is not None and (shape[0] > file_shape[0] or shape[1] > file_shape[1] or min(shape) < 1):
             raise ValueError(f"a decimated grid is smaller than the file's {file_shape}, not {shape}")
         georef = _gdal_georef(path, src)
-        values, valid, sample = _grey(path, src, shape)
+        if shape is None:
+            values, valid, sample = _grey(path, src)
+        else:
+            with _opened(path, driver, kind, OVERVIEW_LEVEL=_overview_level(src, shape)) as small:
+                values, valid, sample = _grey(path, src, shape, small)
     return values, valid, georef, file_shape, sample
+
+
+def _overview_level(src: rasterio.DatasetReader, shape: tuple[int, int]) -> str:
+    """Where a decimated read onto ``shape`` averages from: the coarsest of the file's overviews
+    whose pixels are at most half of ``shape``'s, else the file itself. How a producer built its
+    overviews is not recorded, and gdaladdo's default is nearest (one pixel of each block kept): from
+    an overview at half the pixel or finer, the average still sees the rows' width."""
+    factor = min(src.width / shape[1], src.height / shape[0])
+    levels = [i for i, f in enumerate(src.overviews(1)) if f <= factor / 2]
+    return f"{levels[-1]} only" if levels else "NONE"
 
 
 def _gdal_reason(path: Path, err: BaseException) -> str:
@@ -309,10 +324,14 @@ def _gdal_georef(path: Path, src: rasterio.DatasetReader) -> Georef | None:
 
 
 def _grey(
-    path: Path, src: rasterio.DatasetReader, shape: tuple[int, int] | None = None
+    path: Path,
+    src: rasterio.DatasetReader,
+    shape: tuple[int, int] | None = None,
+    small: rasterio.DatasetReader | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, Sample | None]:
     """The mask's one band of values, and the field's pixels from alpha / nodata / GDAL's mask band;
-    on ``shape`` (averaged) with a full-resolution sample when ``shape`` is given."""
+    on ``shape`` (averaged from ``small``: the file or an overview) with a sample of ``src`` at full
+    resolution when ``shape`` is given."""
     colour = [i for i, c in enumerate(src.colorinterp, 1) if c != ColorInterp.alpha]
     if not colour or src.count - len(colour) > 1:
         names = ", ".join(c.name for c in src.colorinterp)
@@ -323,7 +342,7 @@ def _grey(
     all_valid = MaskFlags.all_valid in src.mask_flag_enums[first - 1]
     palette = src.colorinterp[first - 1] == ColorInterp.palette
     if shape is not None:
-        return _grey_decimated(path, src, colour, all_valid, palette, shape)
+        return _grey_decimated(path, src, small, colour, all_valid, palette, shape)
     valid = None if all_valid else src.read_masks(first) >= 128
     values = _band(src, first)
     if palette:
@@ -334,11 +353,17 @@ def _grey(
 
 
 def _grey_decimated(
-    path: Path, src: rasterio.DatasetReader, colour: list[int], all_valid: bool, palette: bool, shape
+    path: Path,
+    src: rasterio.DatasetReader,
+    small: rasterio.DatasetReader,
+    colour: list[int],
+    all_valid: bool,
+    palette: bool,
+    shape: tuple[int, int],
 ) -> tuple[np.ndarray, np.ndarray | None, Sample]:
-    """The first colour band averaged onto ``shape`` (GDAL reads the file, or an overview at least as
-    fine, block by block), the field on ``shape``, and the file's own values in a grid of windows:
-    the bands' equality and the two levels are checked there, averaging blurs both."""
+    """The first colour band averaged onto ``shape`` from ``small`` (the file, or an overview; GDAL
+    reads it block by block), the field on ``shape``, and the file's own values in a grid of
+    windows: the bands' equality and the two levels are checked there, averaging blurs both."""
     first = colour[0]
     windows = _sample_windows(src.height, src.width)
     sample_values = [_band(src, first, window=w) for w in windows]
@@ -351,12 +376,13 @@ def _grey_decimated(
             valid_k = None if sample_valid is None else sample_valid[k]
             _check_equal(path, src, sample_values[k], _band(src, other, window=w), valid_k)
     if palette:  # palette indices do not average: the nearest pixel's colour
-        values = _palette_grey(src, first)[_band(src, first, out_shape=shape, resampling=Resampling.nearest)]
+        nearest = _band(small, first, out_shape=shape, resampling=Resampling.nearest)
+        values = _palette_grey(src, first)[nearest]
     else:
-        values = _band(src, first, out_shape=shape, resampling=Resampling.average, out_dtype="float32")
+        values = _band(small, first, out_shape=shape, resampling=Resampling.average, out_dtype="float32")
     valid = None
     if not all_valid:
-        valid = src.read_masks(first, out_shape=shape, resampling=Resampling.average) >= 128
+        valid = small.read_masks(first, out_shape=shape, resampling=Resampling.average) >= 128
     sample = (
         np.concatenate([v.ravel() for v in sample_values]),
         None if sample_valid is None else np.concatenate([v.ravel() for v in sample_valid]),

@@ -196,3 +196,17 @@ def test_surveyed_waypoints_in_the_files_pixels_land_on_the_working_grid(tmp_pat
     replay, origin = WaypointSource(None, 1, tmp_path / "waypoints.csv").detector("x4")
     again = plan_mask(mask, tmp_path / "again", replay)
     assert origin == "surveyed" and again.report["counts"] == report["counts"]
+
+
+def test_a_decimated_read_averages_an_overview_at_most_half_its_pixel(tmp_path):
+    # Overviews built (nearest, gdaladdo's default), then the file's own pixels wiped: whatever shows
+    # rows was read from an overview.
+    mask = write_scaled(4, tmp_path / "x4.tif")
+    with rasterio.open(mask, "r+") as dst:
+        dst.build_overviews([2, 4], rasterio.enums.Resampling.nearest)
+    with rasterio.open(mask, "r+") as dst:
+        dst.write(np.full((3200, 3200), 255, np.uint8), 1)
+    through_overview = read_mask(mask, shape=(400, 400))  # 8 file px a pixel: the 4x overview
+    assert through_overview.row_share.mean() == pytest.approx(read_mask(EXAMPLE).rows.mean(), abs=0.005)
+    with pytest.raises(MaskError, match="every pixel has the value 255"):
+        read_mask(mask, shape=(2400, 2400))  # 1.33 file px a pixel: no overview is fine enough
