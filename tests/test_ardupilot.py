@@ -50,7 +50,7 @@ def test_parameters_are_set_and_read_back():
         with pytest.raises(ParamError, match="NO_SUCH_PARAM"):
             read_params(link, ["WP_SPEED", "NO_SUCH_PARAM"], timeout=1.0)
         with pytest.raises(ParamError, match="ARMING_CHECK"):  # an integer parameter given a fraction
-            set_params(link, {"ARMING_CHECK": 0.5})
+            set_params(link, {"ARMING_CHECK": 0.5}, timeout=1.0)
 
 
 def test_mission_and_fence_upload_and_read_back(example):

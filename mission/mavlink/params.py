@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import struct
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -44,9 +44,15 @@ def _check_name(name: str) -> None:
 
 
 def _collect(
-    link: VehicleLink, names: Iterable[str], send, timeout: float, resend: float
+    link: VehicleLink,
+    names: Iterable[str],
+    send: Callable[[str], None],
+    timeout: float,
+    resend: float,
+    accept: Callable[[ParamValue], bool] = lambda _value: True,
 ) -> dict[str, ParamValue]:
-    """Call ``send(name)`` for every name until a PARAM_VALUE for it arrives or ``timeout`` passes."""
+    """Call ``send(name)`` for every name until a PARAM_VALUE for it that ``accept`` takes arrives,
+    or ``timeout`` passes."""
     waiting = set(names)
     got: dict[str, ParamValue] = {}
     deadline = time.monotonic() + timeout
@@ -58,10 +64,10 @@ def _collect(
             msg = link.receive({"PARAM_VALUE"}, next_resend)
             if msg is None:
                 break
-            name = msg.param_id.rstrip("\x00")
-            if name in waiting:
-                waiting.discard(name)
-                got[name] = ParamValue(name, float(msg.param_value), int(msg.param_type))
+            value = ParamValue(msg.param_id.rstrip("\x00"), float(msg.param_value), int(msg.param_type))
+            if value.name in waiting and accept(value):
+                waiting.discard(value.name)
+                got[value.name] = value
         if time.monotonic() >= deadline:
             break
     return got
@@ -112,7 +118,11 @@ def set_params(
             current[name].param_type,
         )  # fmt: skip
 
-    _collect(link, values, send, timeout, resend)
+    def taken(value: ParamValue) -> bool:
+        # A late answer to the first read still carries the old value: not the answer to the set.
+        return value.value == _as_type(values[value.name], value.param_type)
+
+    _collect(link, values, send, timeout, resend, taken)
     read_back = read_params(link, values, timeout=timeout, resend=resend)
     wrong = [
         f"{name} = {read_back[name].value:g} (set {value:g})"
