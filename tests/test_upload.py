@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from headland.mission.items import Command, Frame, MissionItem, MissionType
 from headland.mission.mavlink.cli import add_upload_arguments, run_upload_command
 from headland.mission.mavlink.client import MissionClient
 from headland.mission.mavlink.link import VehicleLink
-from headland.mission.mavlink.testing.lossy_link import LOOPBACK, LossyLink, free_udp_port
+from headland.mission.mavlink.testing.lossy_link import LOOPBACK, LossyLink, free_udp_port, messages_in
 from headland.mission.mavlink.upload import upload
 from headland.mission.mavlink.verify import item_difference
 
@@ -175,3 +176,74 @@ def test_cli_exit_codes_for_bad_input_and_failed_upload(tmp_path, capsys):
     no_vehicle = f"udpout:127.0.0.1:{free_udp_port()}"
     assert _cli([str(plan), "--to", no_vehicle, "--heartbeat-timeout", "0.3"]) == 1
     assert "no HEARTBEAT" in capsys.readouterr().err
+
+
+# -- faults made on purpose: a lost final ACK, a broken-off upload, a read-back the vehicle abandons --
+
+
+def _is(packet: bytes, kind: str, **fields: int) -> bool:
+    """Whether the packet holds a `kind` message with these field values (for a LossyLink drop_if)."""
+    found = (m for m in messages_in(packet) if m.get_type() == kind)
+    return any(all(getattr(m, k) == v for k, v in fields.items()) for m in found)
+
+
+@pytest.mark.parametrize("verify", [False, True])
+def test_lost_final_ack_is_settled_by_the_read_back(vehicle, verify):
+    mission = field_mission(120)
+    # MAVSDK sends its final ACCEPTED once: every one lost, the upload alone cannot tell how it went
+    no_acks = LossyLink(vehicle.port, drop_downlink_if=lambda p: _is(p, "MISSION_ACK"), max_seconds=60)
+    with no_acks as proxy, connect(proxy) as link:
+        client = MissionClient(link)
+        result = client.upload_verified(mission) if verify else client.upload(mission)
+    assert result.ok, result.message
+    assert "no final MISSION_ACK came, but the read-back matched the upload" in result.note
+    assert same(mission, result.items, MissionType.MISSION) and vehicle.stored_counts == [120]
+    assert proxy.downlink.stats.dropped >= 1
+
+
+def test_upload_broken_off_before_its_last_item_is_an_honest_failure(vehicle):
+    mission = field_mission(60)
+    last_item_lost = LossyLink(
+        vehicle.port, drop_uplink_if=lambda p: _is(p, "MISSION_ITEM_INT", seq=59), max_seconds=60
+    )
+    with last_item_lost as proxy, connect(proxy) as link:
+        result = MissionClient(link, read_deadline=8.0).upload(mission)
+    assert not result.ok
+    assert "all 60 mission items were sent but no final MISSION_ACK came" in result.message
+    assert "may be partial: upload again" in result.message
+    assert vehicle.stored_counts == []  # MAVSDK never completed it: the failure is not false
+
+
+def test_read_back_goes_on_after_the_vehicle_abandons_it(vehicle):
+    mission = field_mission(200)
+    lists: list[float] = []
+    outage: list[float] = []  # from the first request for item 150, no request gets through for 3 s
+
+    def uplink(packet: bytes) -> bool:
+        if _is(packet, "MISSION_REQUEST_LIST"):
+            lists.append(time.monotonic())
+        if not outage and _is(packet, "MISSION_REQUEST_INT", seq=150):
+            outage.append(time.monotonic())
+        return bool(outage) and time.monotonic() < outage[0] + 3.0 and _is(packet, "MISSION_REQUEST_INT")
+
+    with LossyLink(vehicle.port, drop_uplink_if=uplink, max_seconds=60) as proxy, connect(proxy) as link:
+        client = MissionClient(link, silence_timeout=2.0)
+        uploaded = client.upload(mission)
+        result = client.download()
+    assert uploaded.ok, uploaded.message
+    assert result.ok, result.message
+    assert same(mission, result.items, MissionType.MISSION)
+    # MAVSDK gave the download up after 2.5 s without a request: we read on past the silence timeout
+    # (its HEARTBEATs said it was there), asked for the list again and walked the items from 0
+    assert result.elapsed > 3.0 and len(lists) >= 2 and lists[-1] > outage[0] + 2.5
+
+
+def test_read_back_stops_at_the_callers_deadline(vehicle):
+    no_items = LossyLink(vehicle.port, drop_downlink_if=lambda p: _is(p, "MISSION_ITEM_INT"), max_seconds=60)
+    with no_items as proxy, connect(proxy) as link:
+        client = MissionClient(link, silence_timeout=1.0, read_deadline=4.0)
+        assert client.upload(field_mission(30)).ok
+        result = client.download()
+    assert not result.ok
+    assert "mission download did not finish by its deadline (0 of 30 items read)" in result.message
+    assert 4.0 <= result.elapsed < 6.0  # not stopped by the 1 s silence timeout: the vehicle beats

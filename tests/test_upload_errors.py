@@ -311,8 +311,10 @@ def test_lost_final_ack_is_settled_by_readback():
         with link:
             verified = client.upload_verified(_mission())
             unverified = client.upload(_mission())
-    assert verified.ok, verified.message
-    assert not unverified.ok and "never confirmed" in unverified.message
+    assert verified.ok and unverified.ok, (verified.message, unverified.message)
+    for result in (verified, unverified):  # both read back, and say why
+        assert "no final MISSION_ACK came, but the read-back matched" in result.note
+        assert _same_items(result.items, _mission())
 
 
 def test_no_heartbeat_times_out_fast():

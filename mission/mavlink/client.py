@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from headland.mission.items import MissionItem, MissionType
 from headland.mission.mavlink.link import VehicleLink
-from headland.mission.mavlink.reader import ACCEPTED, Requester, TransferFailed, read_items, refusal
+from headland.mission.mavlink.reader import ACCEPTED, ItemReader, Requester, TransferFailed, refusal
 from headland.mission.mavlink.sender import ItemSender, UploadRefused, UploadSilent
 from headland.mission.mavlink.timing import ResendTimer
 from headland.mission.mavlink.verify import first_difference
@@ -31,8 +31,9 @@ Progress = Callable[[str, int, int], None]
 class TransferResult:
     """What one upload, download or clear of one mission type came to.
 
-    `items` is the read-back (after a verified upload) or the download; `retransmissions` counts
-    messages sent more than once, whether on our timeout or because the vehicle asked again.
+    `items` is the read-back (after a verified or an unconfirmed upload) or the download;
+    `retransmissions` counts messages sent more than once, whether on our timeout or because the
+    vehicle asked again. `note` says what a successful transfer met on the way (a lost final ACK).
     """
 
     ok: bool
@@ -41,6 +42,7 @@ class TransferResult:
     retransmissions: int = 0
     elapsed: float = 0.0
     items: list[MissionItem] = field(default_factory=list)
+    note: str = ""
 
 
 def _partial(sender: ItemSender) -> str:
@@ -52,9 +54,9 @@ def _partial(sender: ItemSender) -> str:
     return f"the {kind} on the vehicle may be partial ({sent}): upload again"
 
 
-def _unconfirmed(mission_type: MissionType) -> str:
-    kind = mission_type.name.lower()
-    return f"the {kind} on the vehicle may be partial; read it back before use or upload again"
+def _unconfirmed(items: list[MissionItem], mission_type: MissionType, why: str) -> str:
+    """'all 500 mission items were sent but no final MISSION_ACK came'."""
+    return f"all {len(items)} {mission_type.name.lower()} items were sent but {why}"
 
 
 class MissionClient:
@@ -66,7 +68,9 @@ class MissionClient:
     no_space_grace: a freshly booted ArduPilot answers NO_SPACE until its mission storage is ready;
     MISSION_COUNT is sent again for this many seconds before NO_SPACE counts as a real refusal.
     final_ack_wait: after the last item, how long to wait for the final MISSION_ACK; when that ACK
-    is lost, a verified upload lets the read-back decide.
+    is lost (or ArduPilot answers a resent item with ERROR), the read-back decides, verified or not.
+    read_deadline: the longest one download or read-back may take in all; it goes on while the
+    vehicle answers, however often the link breaks it off.
     """
 
     def __init__(
@@ -78,29 +82,33 @@ class MissionClient:
         resend_max: float = 1.0,
         no_space_grace: float = 3.0,
         final_ack_wait: float = 2.0,
+        read_deadline: float = 120.0,
         progress: Progress | None = None,
     ) -> None:
         self.link = link
         self.silence_timeout = silence_timeout
         self.final_ack_wait = final_ack_wait
+        self.read_deadline = read_deadline
         self.no_space_grace = no_space_grace
         self.progress = progress
         # One timer for all transfers: what one learns about the link, the next one uses.
         self.timer = ResendTimer(minimum=resend_min, maximum=resend_max)
         self._retransmissions = 0
+        self._note = ""
 
     def upload(
         self, items: list[MissionItem], mission_type: MissionType = MissionType.MISSION
     ) -> TransferResult:
-        """Send `items` (seq = index); ok when the autopilot ACCEPTED them (no read-back)."""
+        """Send `items` (seq = index); ok when the autopilot ACCEPTED them.
+
+        Without that ACCEPTED (lost, or ArduPilot's ERROR to a resent item) the items are read back,
+        and ok means the vehicle holds exactly them: an upload that may have worked is never
+        reported as failed when the vehicle can say.
+        """
 
         def transfer() -> list[MissionItem]:
-            if not self._upload(items, mission_type):
-                raise TransferFailed(
-                    f"all {len(items)} {mission_type.name.lower()} items were sent but the autopilot never "
-                    f"confirmed them (no final MISSION_ACK): {_unconfirmed(mission_type)}"
-                )
-            return []
+            unconfirmed = self._upload(items, mission_type)
+            return [] if unconfirmed is None else self._settle(items, mission_type, unconfirmed)
 
         return self._run(mission_type, transfer)
 
@@ -123,33 +131,41 @@ class MissionClient:
 
     def _run(self, mission_type: MissionType, transfer: Callable[[], list[MissionItem]]) -> TransferResult:
         start = time.monotonic()
-        self._retransmissions = 0
+        self._retransmissions, self._note = 0, ""
         try:
             items, ok, message = transfer(), True, "ok"
         except TransferFailed as err:
             items, ok, message = [], False, str(err)
         elapsed = time.monotonic() - start
-        return TransferResult(ok, message, mission_type, self._retransmissions, elapsed, items)
+        return TransferResult(ok, message, mission_type, self._retransmissions, elapsed, items, self._note)
 
     def _upload_verified(self, items: list[MissionItem], mission_type: MissionType) -> list[MissionItem]:
+        unconfirmed = self._upload(items, mission_type)
+        if unconfirmed is not None:
+            return self._settle(items, mission_type, unconfirmed)
+        read_back = self._download(mission_type, "read back")
+        difference = first_difference(items, read_back, mission_type)
+        if difference is not None:
+            raise TransferFailed(f"{mission_type.name.lower()} upload not verified: {difference}")
+        return read_back
+
+    def _settle(self, items: list[MissionItem], mission_type: MissionType, why: str) -> list[MissionItem]:
+        """Read back an upload that was not confirmed: the same items are a success, with a note."""
         kind = mission_type.name.lower()
-        # Whether the final MISSION_ACK got through does not matter here: the read-back decides.
-        confirmed = self._upload(items, mission_type)
+        sent = _unconfirmed(items, mission_type, why)
+        partial = f"the {kind} on the vehicle may be partial: upload again"
         try:
             read_back = self._download(mission_type, "read back")
         except TransferFailed as err:
-            if confirmed:
-                raise
-            raise TransferFailed(
-                f"{err}, and the upload was never confirmed: {_unconfirmed(mission_type)}"
-            ) from None
+            raise TransferFailed(f"{sent}, and the read-back failed ({err}): {partial}") from None
         difference = first_difference(items, read_back, mission_type)
         if difference is not None:
-            raise TransferFailed(f"{kind} upload not verified: {difference}")
+            raise TransferFailed(f"{sent}, and the {difference}: {partial}")
+        self._note = f"{kind}: {why}, but the read-back matched the upload (its final ACCEPTED was lost)"
         return read_back
 
-    def _upload(self, items: list[MissionItem], mission_type: MissionType) -> bool:
-        """One upload (see ItemSender); True when confirmed by the final ACK, False when that ACK was lost."""
+    def _upload(self, items: list[MissionItem], mission_type: MissionType) -> str | None:
+        """One upload (see ItemSender); None when the final ACK confirmed it, else why it is unconfirmed."""
         kind = mission_type.name.lower()
         progress = self.progress
         sender = ItemSender(
@@ -174,12 +190,15 @@ class MissionClient:
     def _download(self, mission_type: MissionType, stage: str) -> list[MissionItem]:
         stage = f"{stage} {mission_type.name.lower()}"
         progress = self.progress
-        requester = Requester(self.link, self.timer, self.silence_timeout)
+        reader = ItemReader(
+            self.link, self.timer, mission_type, silence_timeout=self.silence_timeout,
+            deadline=time.monotonic() + self.read_deadline, any_order=self.link.answers_any_order,
+            progress=(lambda done, total: progress(stage, done, total)) if progress else None,
+        )  # fmt: skip
         try:
-            report = (lambda done, total: progress(stage, done, total)) if progress else None
-            return read_items(requester, mission_type, report)
+            return reader.run()
         finally:
-            self._retransmissions += requester.retransmissions
+            self._retransmissions += reader.retransmissions
 
     def _clear(self, mission_type: MissionType, verify: bool) -> list[MissionItem]:
         kind = mission_type.name.lower()

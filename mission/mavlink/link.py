@@ -79,6 +79,7 @@ class VehicleLink:
         self.source_component = source_component
         self.target_system = 0
         self.target_component = 0
+        self.autopilot = mavlink2.MAV_AUTOPILOT_INVALID  # from the vehicle's HEARTBEAT
         self.unsigned_rejected = 0
         if signing_key is not None:
             self._conn.setup_signing(
@@ -128,7 +129,13 @@ class VehicleLink:
                 continue
             self.target_system = msg.get_srcSystem()
             self.target_component = msg.get_srcComponent()
+            self.autopilot = msg.autopilot
             return
+
+    @property
+    def answers_any_order(self) -> bool:
+        """ArduPilot answers a MISSION_REQUEST_INT for any item at any time; others only in order."""
+        return self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
 
     def _no_heartbeat_message(self, timeout: float) -> str:
         text = f"no HEARTBEAT from an autopilot on {self.connection} within {timeout:g} s"

@@ -15,6 +15,10 @@ from headland.mission.mavlink.verify import degrees_to_e7
 ACCEPTED = mavlink2.MAV_MISSION_ACCEPTED
 INVALID_SEQUENCE = mavlink2.MAV_MISSION_INVALID_SEQUENCE
 NO_SPACE = mavlink2.MAV_MISSION_NO_SPACE
+ERROR = mavlink2.MAV_MISSION_ERROR
+# Why an upload whose items all went out is not confirmed; only a read-back can tell what it left.
+NO_FINAL_ACK = "no final MISSION_ACK came"
+ERROR_AFTER_LAST = "the autopilot answered a resent item with MISSION_ACK ERROR"
 _REPLIES = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"})
 
 
@@ -80,12 +84,15 @@ class ItemSender:
         """The last item went out: from now on an ACCEPTED can be the end of this upload."""
         return not self.items or len(self.items) - 1 in self.sent_at
 
-    def run(self) -> bool:
-        """Upload; True on the final ACCEPTED, False when the vehicle fell silent once the last item was out.
+    def run(self) -> str | None:
+        """Upload; None on the final ACCEPTED, else why the upload is unconfirmed once the last item was out.
 
-        In the second case the vehicle may hold the whole upload (its final ACK was lost: MAVSDK does
-        not repeat it) or only part of it; only a read-back can tell. Raises UploadRefused for an
-        error MISSION_ACK, UploadSilent when the vehicle stops answering before the last item.
+        Unconfirmed: the vehicle fell silent (NO_FINAL_ACK) or answered MISSION_ACK ERROR
+        (ERROR_AFTER_LAST). Either way it may hold the whole upload or only part of it: the final
+        ACCEPTED may have been lost (MAVSDK does not repeat it, and ArduPilot answers the item we then
+        resend with ERROR, since it takes no more items), and only a read-back can tell. Raises
+        UploadRefused for any other error MISSION_ACK, UploadSilent when the vehicle stops answering
+        before the last item.
         """
         start = self._moved_on_at = time.monotonic()
         self._send_count()
@@ -95,7 +102,7 @@ class ItemSender:
             deadline = self._resend_at
             if now - self._moved_on_at >= limit:
                 if self.last_sent:
-                    return False
+                    return NO_FINAL_ACK
                 if self._resends >= MIN_RESENDS:
                     raise UploadSilent()
             else:
@@ -108,8 +115,10 @@ class ItemSender:
             elif msg.mission_type != self.mission_type:
                 continue
             elif msg.get_type() == "MISSION_ACK":
+                if msg.type == ERROR and self.last_sent:
+                    return ERROR_AFTER_LAST
                 if self._on_ack(msg.type, now - start):
-                    return True
+                    return None
             else:
                 self._on_request(msg.seq, now)
 

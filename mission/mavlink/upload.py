@@ -62,11 +62,14 @@ def upload(
     heartbeat_timeout: float = 5.0,
     silence_timeout: float = 5.0,
     no_space_grace: float = 3.0,
+    read_deadline: float = 120.0,
 ) -> UploadResult:
     """Connect, wait for the autopilot's HEARTBEAT, then upload mission, fence and rally in turn.
 
     `fence` / `rally` None leaves that type on the vehicle untouched; an empty list clears it.
     Mission item 0 is the home placeholder (the autopilot replaces it with its home).
+    Without `verify` an upload is still read back when its final ACK is lost (see MissionClient.upload).
+    `read_deadline`: the longest one read-back may take, s.
     Raises ValueError (ConnectionStringError, ...) for bad input; everything the link or the vehicle
     does wrong comes back as a result with ok False and a message for the field.
     """
@@ -88,8 +91,9 @@ def upload(
         except LinkError as err:
             return UploadResult(False, str(err), 0, time.monotonic() - start, [])
         client = MissionClient(
-            link, silence_timeout=silence_timeout, no_space_grace=no_space_grace, progress=progress
-        )
+            link, silence_timeout=silence_timeout, no_space_grace=no_space_grace,
+            read_deadline=read_deadline, progress=progress,
+        )  # fmt: skip
         for mission_type, items in plan:
             result = (
                 client.upload_verified(items, mission_type) if verify else client.upload(items, mission_type)
@@ -106,5 +110,8 @@ def upload(
         return UploadResult(False, failed.message, retransmissions, elapsed, transfers)
     done = ", ".join(f"{mission_type.name.lower()} {len(items)} items" for mission_type, items in plan)
     how = "uploaded and verified by read-back" if verify else "uploaded (accepted, not read back)"
-    message = f"{done} {how} on {connection_string} ({retransmissions} retransmissions, {elapsed:.1f} s)"
+    notes = "".join(f"; {t.note}" for t in transfers if t.note)
+    message = (
+        f"{done} {how} on {connection_string} ({retransmissions} retransmissions, {elapsed:.1f} s){notes}"
+    )
     return UploadResult(True, message, retransmissions, elapsed, transfers)

@@ -65,11 +65,17 @@ def _ports_free(instance: int) -> bool:
 class ArduRoverSitl:
     """One ArduPilot Rover SITL process; ``connection`` is its SERIAL0 (TCP), which boots it.
 
-    home: (lat, lon, alt m, heading deg). Stopped with SIGTERM to its own pid on close.
+    home: (lat, lon, alt m, heading deg). `serial1`: a device string for its SERIAL1, e.g.
+    ``udpclient:127.0.0.1:PORT`` to send that stream to a lossy proxy. Stopped with SIGTERM to its
+    own pid on close.
     """
 
     def __init__(
-        self, home: tuple[float, float, float, float], speedup: float = 10.0, sitl_dir: Path = SITL_DIR
+        self,
+        home: tuple[float, float, float, float],
+        speedup: float = 10.0,
+        sitl_dir: Path = SITL_DIR,
+        serial1: str | None = None,
     ) -> None:
         self._scratch = tempfile.TemporaryDirectory(prefix="ardurover-")
         self.instance = next(i for i in range(1, 100) if _ports_free(i))
@@ -80,6 +86,7 @@ class ArduRoverSitl:
                 str(sitl_dir / "ardurover"), "--model", "rover", "--speedup", f"{speedup:g}",
                 "--defaults", str(sitl_dir / "rover.parm"), f"-I{self.instance}",
                 "--home", ",".join(f"{v:.8f}" for v in home),
+                *(["--serial1", serial1] if serial1 else []),
             ],
             cwd=self._scratch.name, stdout=self._log, stderr=subprocess.STDOUT,
         )  # fmt: skip

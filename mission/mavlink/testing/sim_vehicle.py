@@ -13,6 +13,7 @@ import threading
 from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk, log_subscribe
 from mavsdk.plugins.mission_raw_server import MissionPlan, MissionRawServer, MissionRawServerResult
 
+from headland.mission.items import MissionItem
 from headland.mission.mavlink.testing.lossy_link import LOOPBACK, free_udp_port
 
 _quiet = threading.Lock()
@@ -32,7 +33,8 @@ class MavsdkVehicle:
     """One fresh MAVSDK autopilot (system 1, component 1) listening on 127.0.0.1:`port`.
 
     A fresh instance per test: after a broken-off transfer MAVSDK stays busy for a few seconds.
-    `uploads` collects (result, item count) for each mission MAVSDK reports as received.
+    `uploads` collects (result, item count) for each mission MAVSDK reports as received, and
+    `stored` the items of the last one it completed.
     """
 
     def __init__(self) -> None:
@@ -45,10 +47,19 @@ class MavsdkVehicle:
             raise RuntimeError(f"MAVSDK could not listen on {LOOPBACK}:{self.port}: {result!r}")
         self._server = MissionRawServer(self._sdk.server_component())
         self.uploads: list[tuple[MissionRawServerResult, int]] = []
+        self.stored: list[MissionItem] = []
         self._server.subscribe_incoming_mission(self._on_mission)
 
     def _on_mission(self, result: MissionRawServerResult, plan: MissionPlan, _user: object) -> None:
         self.uploads.append((result, len(plan.mission_items)))
+        if result == MissionRawServerResult.SUCCESS:
+            self.stored = [
+                MissionItem(
+                    it.command, it.frame, (it.param1, it.param2, it.param3, it.param4),
+                    it.x / 1e7, it.y / 1e7, it.z, bool(it.autocontinue),
+                )  # fmt: skip
+                for it in plan.mission_items
+            ]
 
     @property
     def stored_counts(self) -> list[int]:
