@@ -53,6 +53,10 @@ def add_upload_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-space-grace", type=float, default=3.0,
         help="s to retry NO_SPACE (a freshly booted ArduPilot) before calling it a failure",
     )  # fmt: skip
+    parser.add_argument(
+        "--read-deadline", type=float, default=120.0,
+        help="s a read-back may take in all; it goes on while the vehicle answers (default: 120)",
+    )  # fmt: skip
 
 
 class _ProgressBars:
@@ -92,7 +96,7 @@ def run_upload_command(args: argparse.Namespace) -> int:
                 verify=args.verify, progress=bars, signing_key=key, source_system=args.source_system,
                 source_component=args.source_component, target_system=args.target_system,
                 target_component=args.target_component, heartbeat_timeout=args.heartbeat_timeout,
-                no_space_grace=args.no_space_grace,
+                no_space_grace=args.no_space_grace, read_deadline=args.read_deadline,
             )  # fmt: skip
         finally:
             bars.close()
