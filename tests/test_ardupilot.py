@@ -50,7 +50,7 @@ def test_parameters_are_set_and_read_back():
         with pytest.raises(ParamError, match="NO_SUCH_PARAM"):
             read_params(link, ["WP_SPEED", "NO_SUCH_PARAM"], timeout=1.0)
         with pytest.raises(ParamError, match="ARMING_CHECK"):  # an integer parameter given a fraction
-            set_params(link, {"ARMING_CHECK": 0.5})
+            set_params(link, {"ARMING_CHECK": 0.5}, timeout=1.0)
 
 
 def test_mission_and_fence_upload_and_read_back(example):
@@ -96,7 +96,7 @@ def test_the_example_is_driven_in_auto_as_planned(example):
     result, rows, geo, rover = example
     drive = drive_route(
         result.route, rows, geo.pixel_to_lonlat, geo.lonlat_to_pixel, rover, recommended_params(rover),
-        timeout_wall=480.0,
+        speedup=20.0, timeout_wall=480.0,  # lockstep simulation: a faster clock, the same physics
     )  # fmt: skip
     assert drive.drive.complete, drive.drive.texts[-5:]
     score = drive.score
