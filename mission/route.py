@@ -92,18 +92,15 @@ class _Field:
         """The free ground of the headlands, for the turns no Dubins path fits (built on first use)."""
         return HeadlandGrid(self.outline.coarse_px, self.outline.origin_px, self.half_width_px, self.fence)
 
-    @cached_property
-    def row_xy(self) -> np.ndarray:
-        return np.argwhere(self.rows)[:, ::-1].astype(float)
-
     def reach_between(self, a: np.ndarray, b: np.ndarray, outward: np.ndarray) -> float:
         """How far along ``outward`` the rows between the lines through ``a`` and ``b`` (both along
         ``outward``) stick out: where a turn from one lane to the other clears them all."""
         across = np.array([-outward[1], outward[0]])
         lo, hi = sorted((float(a @ across), float(b @ across)))
-        offset = self.row_xy @ across
+        edge = self.outline.edge_px  # the rows' outlines: far fewer points than their pixels
+        offset = edge @ across
         between = (offset > lo + 1.0) & (offset < hi - 1.0)
-        return float(np.max(self.row_xy[between] @ outward)) if between.any() else -math.inf
+        return float(np.max(edge[between] @ outward)) if between.any() else -math.inf
 
     def clearance(self, points_px: np.ndarray) -> np.ndarray:
         """Distance (px) from each point to the nearest row edge."""
@@ -345,12 +342,19 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
     return shortest.sample(step_px)[:, :2], p0, p1, False
 
 
-def _room(fence: np.ndarray, point: np.ndarray, heading: np.ndarray, step_px: float = 1.0) -> float:
-    """How far the rover can drive from ``point`` along ``heading`` and still be inside the fence."""
-    size = float(np.max(fence.max(axis=0) - fence.min(axis=0)))
-    reach = np.arange(0.0, size + step_px, step_px)
-    inside = _inside(fence, point + reach[:, None] * heading)
-    return float(reach[-1] if inside.all() else reach[max(int(np.argmin(inside)) - 1, 0)])
+def _room(fence: np.ndarray, point: np.ndarray, heading: np.ndarray) -> float:
+    """How far the rover can drive from ``point`` along ``heading`` and still be inside the fence:
+    where the ray leaves the convex polygon first (0 from outside it)."""
+    nxt = np.roll(fence, -1, axis=0)
+    edges = nxt - fence
+    winding = np.sign(np.sum(fence[:, 0] * nxt[:, 1] - nxt[:, 0] * fence[:, 1]))
+    rel = np.asarray(point, float) - fence
+    now = winding * (edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0])  # >= 0 on the inner side
+    rate = winding * (edges[:, 0] * heading[1] - edges[:, 1] * heading[0])
+    if np.any(now < 0):
+        return 0.0
+    leaving = rate < 0
+    return float(np.min(now[leaving] / -rate[leaving])) if leaving.any() else math.inf
 
 
 def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, turn_failures) -> dict:

@@ -55,8 +55,13 @@ class MavsdkVehicle:
         if result == MissionRawServerResult.SUCCESS:
             self.stored = [
                 MissionItem(
-                    it.command, it.frame, (it.param1, it.param2, it.param3, it.param4),
-                    it.x / 1e7, it.y / 1e7, it.z, bool(it.autocontinue),
+                    it.command,
+                    it.frame,
+                    (it.param1, it.param2, it.param3, it.param4),
+                    it.x / 1e7,
+                    it.y / 1e7,
+                    it.z,
+                    bool(it.autocontinue),
                 )  # fmt: skip
                 for it in plan.mission_items
             ]
