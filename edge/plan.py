@@ -27,7 +27,7 @@ from headland.edge.georef import Georef, GeorefError, GeoTransformer, pixel_to_m
 from headland.edge.inference import WaypointModel
 from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_header
 from headland.edge.scale import prepare
-from headland.edge.working import WorkingResolutionError, read_working
+from headland.edge.working import WorkingResolutionError, read_probe, read_working
 from headland.mission import files
 from headland.mission.lanes import find_lanes
 from headland.mission.mission_items import fence_items, mission_items
@@ -112,6 +112,7 @@ def plan_mask(
         georef = header.georef
         if georef is None:
             if gsd_m is None:
+                read_probe(mask_path, header, limits)  # a file that is no mask is told as such first
                 raise PlanError(
                     f"{mask_path}: no georeference (GeoTIFF, world file + .prj or JSON sidecar): "
                     "give --gsd to plan in metres without GNSS output"

@@ -29,7 +29,7 @@ import numpy as np
 
 from headland.edge.georef import Georef, map_to_pixel, pixel_to_map, resampled
 from headland.edge.ground import GroundMask, ground_pixel_m, on_the_ground
-from headland.edge.mask_io import MaskHeader, MaskLimits, Polarity, read_mask
+from headland.edge.mask_io import Mask, MaskHeader, MaskLimits, Polarity, read_mask
 from headland.edge.spacing import row_spacing_px
 from headland.mission.rover import RoverConfig
 
@@ -116,6 +116,17 @@ def working_shape(
     return shape, why
 
 
+def read_probe(path: Path, header: MaskHeader, limits: MaskLimits, polarity: Polarity = "auto") -> Mask:
+    """The mask read at most :data:`PROBE_PIXELS` large (decimated when the file is larger): what the
+    row spacing is measured on, and what tells a file that is no mask (MaskError)."""
+    probe_shape = (header.height, header.width)
+    pixels = header.height * header.width
+    if pixels > PROBE_PIXELS:
+        f = math.sqrt(pixels / PROBE_PIXELS)
+        probe_shape = (max(1, math.floor(header.height / f)), max(1, math.floor(header.width / f)))
+    return read_mask(path, limits, polarity, shape=probe_shape)
+
+
 def read_working(
     path: Path,
     header: MaskHeader,
@@ -129,12 +140,8 @@ def read_working(
     Raises MaskError (the file), GeorefError (its CRS) or WorkingResolutionError (its size).
     """
     file_shape = (header.height, header.width)
-    pixels = header.height * header.width
-    probe_shape = file_shape
-    if pixels > PROBE_PIXELS:
-        f = math.sqrt(pixels / PROBE_PIXELS)
-        probe_shape = (max(1, math.floor(header.height / f)), max(1, math.floor(header.width / f)))
-    probe = read_mask(path, limits, polarity, shape=probe_shape)
+    probe = read_probe(path, header, limits, polarity)
+    probe_shape = probe.rows.shape
     probe_georef = resampled(file_georef, file_shape, probe_shape) if probe.decimated else file_georef
     probe_ground = on_the_ground(
         probe.row_share if probe.decimated else probe.rows, probe_georef, limits.max_plan_pixels

@@ -29,7 +29,7 @@ from pyproj import CRS
 
 from headland.edge.georef import Georef, write_geotiff
 from headland.edge.labelled import write_waypoints
-from headland.edge.plan import plan_mask
+from headland.edge.plan import plan_mask, surveyed
 
 ROOT = Path(__file__).resolve().parents[1]
 ROW_SPACING_M = 2.8
@@ -84,7 +84,7 @@ def field_fixtures(cache: Path, valid: int, failing: int = 0) -> tuple[list[Fiel
                     result = plan_mask(
                         cache / "candidate.tif",
                         cache / "candidate",
-                        lambda _rows, f=field: (f.waypoints, f.labels),
+                        surveyed(field.waypoints, field.labels),  # the file's pixels, as the replay CSV
                     )
                     verdicts[key] = result.passed
                 (good if verdicts[key] else bad).append(spec)

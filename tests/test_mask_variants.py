@@ -28,9 +28,10 @@ def test_a_variant_plans_like_the_original(detect, original, tmp_path, name):
     result = plan_mask(path, tmp_path / "out", detect)
     failed = [name for name, check in result.route.checks.items() if not check.passed]
     # GDAL's default warp into degrees coarsens north-south to 10.7 cm px (from 8.7): the network then
-    # takes one row break of the example for a lane end (35 waypoints against 33), and the check says
-    # so. The lanes, the route and the start stay those of the original.
-    assert failed == (["no_lane_missed"] if name == "wgs84" else [])
+    # takes one row break of the example for a lane end (35 waypoints against 33). Since the planner
+    # tells a waypoint at no free strip's mouth from a missed lane (a stray, counted apart), no check
+    # fails on it. The lanes, the route and the start stay those of the original.
+    assert failed == []
     variant = planned_field(tmp_path / "out")
     c = compare(original, variant)
     assert c.lanes == len(original.lanes) == c.same_lanes == 17
