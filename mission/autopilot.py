@@ -57,16 +57,16 @@ def misfits(values: Mapping[str, float], rover: RoverConfig, fence: bool = False
     turn_accel = _turn_accel(rover)
     if values.get("PSC_POS_P", MIN_POS_P) < MIN_POS_P:
         notes.append(
-            f"PSC_POS_P {values['PSC_POS_P']:g}: the rover trails the path (with 0.2: 0.4 m outside "
-            f"the turns); use {POS_P:g}"
+            f"PSC_POS_P {values['PSC_POS_P']:g}: the rover trails the path (at 0.2 by 0.4 m in the "
+            f"turns); use {POS_P:g}"
         )
     accel = values.get("WP_ACCEL") or values.get("ATC_ACCEL_MAX")  # WP_ACCEL 0: ATC_ACCEL_MAX applies
     need = max(MIN_WP_ACCEL, ACCEL_MARGIN * turn_accel)
     if accel is not None and accel < need:
+        which = f"{accel:g} m/s^2" if values.get("WP_ACCEL") else f"0 (ATC_ACCEL_MAX {accel:g} m/s^2 applies)"
         notes.append(
-            f"WP_ACCEL {accel:g} m/s^2 (0: ATC_ACCEL_MAX): the turns need {turn_accel:.2f} m/s^2 at "
-            f"{rover.turn_speed_m_s:g} m/s on {rover.turning_radius_m:g} m and the path is rounded off "
-            f"wider; use {need:g}"
+            f"WP_ACCEL {which}: the turns need {turn_accel:.2f} m/s^2 at {rover.turn_speed_m_s:g} m/s on "
+            f"{rover.turning_radius_m:g} m and the path is rounded off wider; use {need:g}"
         )
     jerk = values.get("WP_JERK")
     if jerk is not None and jerk < WP_JERK:

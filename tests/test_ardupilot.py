@@ -88,6 +88,9 @@ def test_upload_command_sets_the_rover_files_autopilot_table(example, tmp_path, 
     assert values["WP_RADIUS"].value == pytest.approx(0.4) and values["TURN_RADIUS"].value == 1.5
     out = capsys.readouterr()
     assert "WP_RADIUS 3 -> 0.4" in out.out
+    # What the table left at the SITL defaults is named; what it set fits.
+    assert "warning: PSC_POS_P 0.2" in out.err and "FENCE_ENABLE 0" in out.err
+    assert "WP_RADIUS" not in out.err and "TURN_RADIUS" not in out.err
 
 
 def test_the_example_is_driven_in_auto_as_planned(example):
