@@ -377,4 +377,3 @@ class ItemReader:
         link.mav.mission_request_list_send(link.target_system, link.target_component, self.mission_type)
         self.retransmissions += resend
         self._list_sent_at = time.monotonic()
-

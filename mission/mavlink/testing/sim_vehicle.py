@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 
 from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk, log_subscribe
+from mavsdk.plugins.mission_raw_server import MissionItem as RawItem
 from mavsdk.plugins.mission_raw_server import MissionPlan, MissionRawServer, MissionRawServerResult
 
 from headland.mission.items import MissionItem
@@ -27,6 +28,11 @@ def quiet_mavsdk_logs() -> None:
         if not _quiet_done:
             log_subscribe(lambda _level, _msg, _file, _line: True)  # True: handled, do not print
             _quiet_done = True
+
+
+def _as_item(it: RawItem) -> MissionItem:
+    params = (it.param1, it.param2, it.param3, it.param4)
+    return MissionItem(it.command, it.frame, params, it.x / 1e7, it.y / 1e7, it.z, bool(it.autocontinue))
 
 
 class MavsdkVehicle:
@@ -53,13 +59,7 @@ class MavsdkVehicle:
     def _on_mission(self, result: MissionRawServerResult, plan: MissionPlan, _user: object) -> None:
         self.uploads.append((result, len(plan.mission_items)))
         if result == MissionRawServerResult.SUCCESS:
-            self.stored = [
-                MissionItem(
-                    it.command, it.frame, (it.param1, it.param2, it.param3, it.param4),
-                    it.x / 1e7, it.y / 1e7, it.z, bool(it.autocontinue),
-                )  # fmt: skip
-                for it in plan.mission_items
-            ]
+            self.stored = [_as_item(it) for it in plan.mission_items]
 
     @property
     def stored_counts(self) -> list[int]:
