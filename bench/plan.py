@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from headland.edge.georef import Georef, write_geotiff
-from headland.edge.plan import DEFAULT_MODEL, model_detector, plan_mask
+from headland.edge.plan import DEFAULT_MODEL, model_detector, plan_mask, surveyed
 from headland.mission.lanes import find_lanes
 from headland.mission.route import plan_route
 from headland.mission.rover import RoverConfig
@@ -64,7 +64,7 @@ def main() -> None:
             gsd = SPACING_M / field.spacing
             path = tmp / f"rows{rows}.tif"
             write_geotiff(path, field.mask, Georef((gsd, 0, 400000.0, 0, -gsd, 5000000.0), "EPSG:32632"))
-            result = plan_mask(path, tmp / f"rows{rows}", lambda _, f=field: (f.waypoints, f.labels))
+            result = plan_mask(path, tmp / f"rows{rows}", surveyed(field.waypoints, field.labels))
             print_stages(f"{rows} rows ({field.mask.shape[0]} px, truth)", result.timings_s)
 
         print("\nturn overhead: route length / sum of lane lengths - 1")

@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from headland.edge.labelled import read_mask_png, read_waypoints  # noqa: E402
-from headland.edge.plan import DEFAULT_MODEL, PlanError, model_detector, plan_mask  # noqa: E402
+from headland.edge.plan import DEFAULT_MODEL, PlanError, model_detector, plan_mask, surveyed  # noqa: E402
 from headland.mission.lane_score import score_route  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,7 +56,7 @@ def run_set(folder: Path, source: str, out: Path, detect_model) -> dict:
     times, wrong = [], []
     for name, (xy, labels) in tqdm(sorted(truth.items()), desc=f"{folder.name} ({source})", leave=False):
         figures["fields"] += 1
-        detect = (lambda _, xy=xy, labels=labels: (xy, labels)) if source == "labels" else detect_model
+        detect = surveyed(xy, labels) if source == "labels" else detect_model
         try:
             result = plan_mask(folder / f"{name}.png", out / folder.name / source / name, detect, gsd_m=GSD_M)
         except PlanError as err:
