@@ -107,7 +107,8 @@ def _marks_a_lane_not_found(
         x, y = np.rint(p).astype(int)
         if not (0 <= x < w and 0 <= y < h) or mask[y, x]:
             return False
-        if not (row_beside(mask, p, across, spacing) and row_beside(mask, p, -across, spacing)):
+        # A lane is about a spacing wide: rows on both sides within three quarters of one.
+        if not (row_beside(mask, p, across, 0.75 * spacing) and row_beside(mask, p, -across, 0.75 * spacing)):
             return False
         if lanes is not None and lanes.query(p)[0] < spacing / 2:
             return False

@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 from headland.edge.spacing import row_width_px
 from headland.mission.dubins import dubins_paths
 from headland.mission.lane_score import match_lanes, tolerance_px
-from headland.mission.lanes import find_lanes, lane_order, lanes_to_skip
+from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
 from headland.mission.route import _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
 from headland.models.fields import generate_field
@@ -184,3 +184,27 @@ def test_a_lane_narrower_than_the_rover_is_named_with_its_free_width():
         assert f"lane {lane} ({width_m:.2f} m free)" in check.detail
     fits = plan_route(mask, find_lanes(mask, xy, labels), m_per_px, RoverConfig(width_m=6 * m_per_px))
     assert fits.checks["rover_fits_lanes"].passed
+
+
+def test_a_waypoint_in_the_open_headland_is_a_stray_one_at_a_lane_mouth_is_a_missed_lane():
+    mask, xy, labels = _drawn_rows(spacing_px=16, width_px=4)
+    stray = np.array([[40.0, 150.0]])  # 60 px out from the row ends, in the open headland
+    pairing = find_lanes(mask, np.concatenate([xy, stray]), np.concatenate([labels, [0]]))
+    assert len(pairing.lanes) == 7
+    assert len(pairing.unpaired_px) == 0 and np.allclose(pairing.stray_px, stray)
+    route = plan_route(mask, pairing, 0.15, RoverConfig(width_m=0.6))
+    assert route.checks["no_lane_missed"].passed and "1 waypoint(s) near no row end ignored" in (
+        route.checks["no_lane_missed"].detail
+    )
+    # The same lane mouth, once the lane that starts there is taken away: a lane the rows did not give.
+    mouth = xy[2]
+    there = min(pairing.lanes, key=lambda lane: np.linalg.norm(lane.path_px - mouth, axis=1).min())
+    others = np.concatenate([lane.path_px for lane in pairing.lanes if lane is not there])
+    assert _marks_a_lane_not_found(mask, mouth, pairing.rows, cKDTree(others), pairing.spacing_px)
+    assert not _marks_a_lane_not_found(
+        mask,
+        mouth,
+        pairing.rows,
+        cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes])),
+        pairing.spacing_px,
+    )
