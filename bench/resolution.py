@@ -47,19 +47,23 @@ sys.exit(main())
 """
 
 
-def plan(mask: Path, out: Path) -> tuple[int, float, float, str]:
+def plan(mask: Path, out: Path, timeout_s: float = 600) -> tuple[int, float, float, str]:
     """`headland plan MASK --out OUT` in its own process: exit code, wall s, peak memory MB, output."""
     log = out.parent / f"{out.name}.log"
     start = time.perf_counter()
     with log.open("w") as f:
-        proc = subprocess.run(
-            [sys.executable, "-c", _PLAN, "plan", str(mask), "--out", str(out)],
-            stdout=f, stderr=subprocess.STDOUT, check=False,
-        )  # fmt: skip
+        try:
+            code = subprocess.run(
+                [sys.executable, "-c", _PLAN, "plan", str(mask), "--out", str(out)],
+                stdout=f, stderr=subprocess.STDOUT, check=False, timeout=timeout_s,
+            ).returncode  # fmt: skip
+        except subprocess.TimeoutExpired:
+            code = -9
+            f.write(f"stopped after {timeout_s:g} s\n")
     wall = time.perf_counter() - start
     text = log.read_text()
     peak = [line.split()[1] for line in text.splitlines() if line.startswith("peak_kb")]
-    return proc.returncode, wall, int(peak[-1]) / 1024 if peak else float("nan"), text
+    return code, wall, int(peak[-1]) / 1024 if peak else float("nan"), text
 
 
 def _distance_to_polyline(point: np.ndarray, line: np.ndarray) -> float:
@@ -86,6 +90,7 @@ def main() -> None:
         "--overview-scales", type=float, nargs="*", default=[20],
         help="these scales once more with internal overviews (2-32, nearest: gdaladdo's default)",
     )  # fmt: skip
+    parser.add_argument("--timeout-s", type=float, default=600, help="stop a plan that runs longer")
     parser.add_argument("--keep", type=Path, help="write the masks and plans here (default: a temp dir)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -111,7 +116,7 @@ def main() -> None:
             with rasterio.open(mask) as s:
                 width, height, pixel_cm = s.width, s.height, s.transform.a * 100
             out = work / name
-            code, wall, rss, log = plan(mask, out)
+            code, wall, rss, log = plan(mask, out, args.timeout_s)
             label = f"{scale:g}" + ("+ov" if overviews else "")
             if code == 2 or not (out / "report.json").is_file():
                 said = " ".join(line for line in log.splitlines() if not line.startswith("peak_kb"))
