@@ -123,13 +123,18 @@ class RowOutline:
         between the two centrelines off the middle of the strip. Points that do not lie between
         the two rows (past a row end) stay."""
         path = np.asarray(path_px, float).copy()
-        for _ in range(3):
-            (da, at_a), (db, at_b) = self._nearest_edge(path, rows[0]), self._nearest_edge(path, rows[1])
-            toward_a, toward_b = _unit(at_a - path), _unit(at_b - path)
+        moving = np.arange(len(path))
+        for _ in range(3):  # each pass only for the points the last one still moved
+            here = path[moving]
+            (da, at_a), (db, at_b) = self._nearest_edge(here, rows[0]), self._nearest_edge(here, rows[1])
+            toward_a, toward_b = _unit(at_a - here), _unit(at_b - here)
             between = np.sum(toward_a * toward_b, 1) < -0.7
             shift = np.clip((da - db) / 2, -max_shift_px, max_shift_px)
             ok = between & np.isfinite(shift) & (da > 0) & (db > 0)  # where the rows touch, no middle
-            path[ok] += shift[ok, None] * toward_a[ok]
+            path[moving[ok]] += shift[ok, None] * toward_a[ok]
+            moving = moving[ok & (np.abs(shift) > 0.01)]
+            if not len(moving):
+                break
         return path
 
     def _nearest_edge(self, points_px: np.ndarray, row: int | None) -> tuple[np.ndarray, np.ndarray]:
