@@ -84,16 +84,6 @@ class RowOutline:
         out[on] = self.coarse_px[xy[on, 1], xy[on, 0]]
         return out
 
-    def closer_than(self, points_px: np.ndarray, distance_px: float) -> np.ndarray:
-        """Which points lie closer than ``distance_px`` to a row edge."""
-        points = np.asarray(points_px, float).reshape(-1, 2)
-        coarse = self.coarse_clearance(points)
-        out = coarse < distance_px - RASTER_ERROR_PX
-        look = ~out & (coarse < distance_px + RASTER_ERROR_PX)
-        if look.any():
-            out[look] = self.clearance(points[look]) < distance_px
-        return out
-
     def touches(self, points_px: np.ndarray, distance_px: float) -> bool:
         """Whether any point lies closer than ``distance_px`` to a row edge: a path that surely
         does is told without an exact look."""

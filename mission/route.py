@@ -1,8 +1,10 @@
 """Lanes -> a full-coverage route: every lane once, A-B-B-A, with drivable headland turns.
 
 The route is planned in mask pixels with the rover's sizes converted by the ground sampling
-distance, then checked: every lane covered once, no leg over a row (rows grown by half the rover
-width), every turn within the turning radius, the whole route inside the field's fence.
+distance, against the rows as the rover meets them (``clearance.RowOutline``), then checked: every
+lane covered once, no waypoint at the mouth of a lane the rows did not give, every lane at least as
+wide as the rover (each narrower one named with its free width), no leg within half the rover's
+width of a row edge, every turn within the turning radius, the whole route inside the fence.
 """
 
 from __future__ import annotations
@@ -101,10 +103,6 @@ class _Field:
         offset = edge @ across
         between = (offset > lo + 1.0) & (offset < hi - 1.0)
         return float(np.max(edge[between] @ outward)) if between.any() else -math.inf
-
-    def clearance(self, points_px: np.ndarray) -> np.ndarray:
-        """Distance (px) from each point to the nearest row edge."""
-        return self.outline.clearance(points_px)
 
     def drive_out(self, start, heading, spacing_px, extra_px, max_px, radius_px):
         """The way from a lane end out of the rows, and the heading there.
