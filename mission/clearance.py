@@ -127,6 +127,20 @@ class RowOutline:
                 break
         return path
 
+    def kept_off(self, path_px: np.ndarray, distance_px: float) -> np.ndarray:
+        """``path_px`` with each point that comes closer than ``distance_px`` to a row edge pushed
+        straight away from it by what it lacks, where that leaves it no nearer to any other row."""
+        path = np.asarray(path_px, float).copy()
+        for _ in range(2):
+            d, at = self._nearest_edge(path, None)
+            near = np.flatnonzero((d < distance_px) & (d > 0))
+            if not len(near):
+                break
+            pushed = path[near] + (distance_px - d[near] + 0.01)[:, None] * _unit(path[near] - at[near])
+            better = self.clearance(pushed) > d[near]
+            path[near[better]] = pushed[better]
+        return path
+
     def _nearest_edge(self, points_px: np.ndarray, row: int | None) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance to the nearest edge point (of ``row`` alone when given), and that point."""
         points = np.asarray(points_px, float).reshape(-1, 2)

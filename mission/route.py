@@ -229,13 +229,13 @@ def plan_route(
     for k, index in enumerate(order):
         path = pairing.lanes[index].path_px
         traces.append(path if (side + k) % 2 == 0 else path[::-1])
-    ends = [(trace[0], trace[-1]) for trace in traces]
 
     # Per lane, in driving order: the lane path and where the rover leaves / rejoins the headland.
     lanes = []
-    for index, (entry, exit_), trace in zip(order, ends, traces, strict=True):
+    for index, trace in zip(order, traces, strict=True):
         between = pairing.lanes[index].rows
         traced = outline.centred(densify(smooth(trace, spacing_px), CHECK_STEP_PX), between, spacing_px / 4)
+        entry, exit_ = traced[0], traced[-1]  # the lane's ends, in the middle of the strip too
         inward = end_direction(traced, True, spacing_px)
         outward = end_direction(traced, False, spacing_px)
         way_in, heading_in = grid.drive_out(entry, -inward, spacing_px, extra_px, reach_px, radius_px)
@@ -243,6 +243,9 @@ def plan_route(
         # Where the way out still runs between the lane's two rows, it keeps to the middle too.
         way_in = np.concatenate([outline.centred(way_in[:-1], between, spacing_px / 4), way_in[-1:]])
         way_out = np.concatenate([outline.centred(way_out[:-1], between, spacing_px / 4), way_out[-1:]])
+        # Past the rows' ends, off a row end's round cap by the rover's half width.
+        way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)])
+        way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)])
         lanes.append(
             (
                 index,
