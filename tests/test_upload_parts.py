@@ -18,7 +18,7 @@ from headland.mission.mavlink.link import ConnectionStringError, VehicleLink, sp
 from headland.mission.mavlink.plan_reader import PlanError, find_plan, read_plan
 from headland.mission.mavlink.signing import SigningKeyError, load_signing_key
 from headland.mission.mavlink.testing.lossy_link import LOOPBACK, LossyLink, free_udp_port
-from headland.mission.mavlink.timing import ResendTimer
+from headland.mission.mavlink.timing import ResendTimer, lossy
 from headland.mission.mavlink.upload import upload
 from headland.mission.mavlink.verify import first_difference
 
@@ -48,6 +48,12 @@ def test_timer_first_sample_may_come_from_a_resent_request():
     timer = ResendTimer(minimum=0.01, initial=0.5, maximum=1.0)
     timer.answered(0.002, resent=True)
     assert timer.interval == pytest.approx(0.01)
+
+
+def test_a_link_counts_as_lossy_after_three_misses_and_more_than_one_in_twenty():
+    assert not lossy(2, 10)  # a loaded computer's late answers on a clean link
+    assert lossy(3, 10) and lossy(3, 59)
+    assert not lossy(3, 60) and lossy(30, 500) and not lossy(24, 500)
 
 
 # -- read-back comparison ----------------------------------------------------------------------------

@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from headland.mission.items import MissionItem, MissionType
 from headland.mission.mavlink.link import VehicleLink
-from headland.mission.mavlink.timing import MIN_RESENDS, ResendTimer
+from headland.mission.mavlink.timing import MIN_RESENDS, ResendTimer, lossy
 
 T = TypeVar("T")
 ACCEPTED = mavlink2.MAV_MISSION_ACCEPTED
@@ -133,7 +133,7 @@ class ItemReader:
       or 2.5 s without requests; after that it answers MISSION_REQUEST_LIST again, and then only from
       item 0. So up to WALK requests walk forward in order from where an item went missing, items
       already held included (go-back-N; a longer walk has more to walk again after each loss); once
-      a walk went back, its requests go out twice. A walk is trusted only once its first item
+      walks go back often (timing.lossy), requests go out twice. A walk is trusted only once its first item
       arrived, since answers to the previous walk's requests are still on the way. After
       RELIST_AFTER timeouts in a row without an item, the list is asked for again: an answer says
       the vehicle started over, and the walk goes back to 0 (ArduPilot answers it too, which
@@ -174,7 +174,7 @@ class ItemReader:
         self._previous_walk_from = 0
         self._walk_top = -1  # highest item answered in the current walk once it is trusted
         self._walk_trusted = True
-        self._lossy = False  # a walk went back: from now on every request goes out twice (in order only)
+        self._walk_backs = 0
         self._list_sent_at = 0.0
         self._relisted = False  # a MISSION_REQUEST_LIST went out after the count was known
         self._heard_at = 0.0  # the vehicle's last message of any kind
@@ -333,7 +333,7 @@ class ItemReader:
 
     def _walk_back(self, seq: int) -> None:
         """Start a new walk at `seq`: the vehicle answers it and then the items after it, in order."""
-        self._lossy = True
+        self._walk_backs += 1
         if seq > self._walk_from:
             self._previous_walk_from = self._walk_from
         self._requests.clear()
@@ -362,7 +362,8 @@ class ItemReader:
         # Walking on a lossy link, one lost request would stall the walk until the timeout: requests
         # go out twice. Not the walk's first one: a vehicle already past it would count every copy
         # of it and of the next as one more backward request, and MAVSDK gives up after five.
-        copies = 2 if self._lossy and not self.any_order and seq != self._walk_from else 1
+        walk_lossy = not self.any_order and lossy(self._walk_backs, self._held)
+        copies = 2 if walk_lossy and seq != self._walk_from else 1
         for _ in range(copies):
             link.mav.mission_request_int_send(
                 link.target_system, link.target_component, seq, self.mission_type

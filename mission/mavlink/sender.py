@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from headland.mission.items import MissionItem, MissionType
 from headland.mission.mavlink.link import VehicleLink
-from headland.mission.mavlink.timing import MIN_RESENDS, ResendTimer
+from headland.mission.mavlink.timing import MIN_RESENDS, ResendTimer, lossy
 from headland.mission.mavlink.verify import degrees_to_e7
 
 ACCEPTED = mavlink2.MAV_MISSION_ACCEPTED
@@ -78,6 +78,12 @@ class ItemSender:
         self._waiting_since = 0.0  # last send of what the vehicle should answer next (for the round trip)
         self._moved_on_at = 0.0  # when the vehicle last moved the upload on (silence is measured from it)
         self._resends = 0  # since the vehicle last moved the upload on
+        self._silences = 0  # in this upload
+
+    @property
+    def _lossy(self) -> bool:
+        """Loss seen on this link: every item then goes out twice (see _send_item)."""
+        return lossy(self._silences, len(self._requested))
 
     @property
     def last_sent(self) -> bool:
@@ -129,11 +135,16 @@ class ItemSender:
         self._sent(time.monotonic(), resend)
 
     def _send_item(self, seq: int, resend: bool = False) -> None:
+        # On a lossy link most of an upload's time is waiting out lost items (one resend interval
+        # each); a second copy makes a lost item rare. The vehicle passes over the copy (MAVSDK
+        # ignores it, ArduPilot answers INVALID_SEQUENCE, which is not final).
         it, link = self.items[seq], self.link
-        link.mav.mission_item_int_send(
-            link.target_system, link.target_component, seq, it.frame, it.command, 0, int(it.autocontinue),
-            *it.params, degrees_to_e7(it.lat), degrees_to_e7(it.lon), it.alt, self.mission_type,
-        )  # fmt: skip
+        for _ in range(2 if self._lossy else 1):
+            link.mav.mission_item_int_send(
+                link.target_system, link.target_component, seq, it.frame, it.command, 0, int(it.autocontinue),
+                *it.params, degrees_to_e7(it.lat), degrees_to_e7(it.lon), it.alt, self.mission_type,
+            )  # fmt: skip
+        self.retransmissions += self._lossy
         self.sent_at[seq] = time.monotonic()
         self._sent(self.sent_at[seq], resend)
 
@@ -143,6 +154,7 @@ class ItemSender:
 
     def _on_silence(self, now: float) -> None:
         self.timer.timed_out()
+        self._silences += 1
         self._resends += 1
         if self._asked < 0:
             self._send_count(resend=True)

@@ -10,6 +10,15 @@ from collections import deque
 MIN_RESENDS = 10
 
 
+def lossy(misses: int, answered: int) -> bool:
+    """Whether `misses` (timeouts, lost answers) among `answered` exchanges say the link loses packets.
+
+    At least 3, and more than one in 20: a loaded computer delays an answer past the resend
+    interval now and then on a clean link, and that alone must not double what is sent.
+    """
+    return misses >= 3 and misses * 20 > answered
+
+
 class ResendTimer:
     """Resend interval from the measured round trip, with backoff.
 
