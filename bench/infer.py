@@ -1,10 +1,21 @@
-"""Inference cost of the waypoint network on this machine: torch eager against onnxruntime.
+"""Inference cost of the waypoint network on this machine: ours (onnxruntime, OpenVINO) against TF, torch.
 
     .venv/bin/python bench/infer.py [--checkpoint PATH] [--repeats 20] [--large-repeats 5]
+        [--tf-python /tmp/tfvenv/bin/python] [--head-to-head-only]
 
-For 800, 1600 and 3200 px square masks (the larger ones tiled from several fields, as a large
+First the head-to-head on one real 800x800 dev mask, at 1 and 2 threads: the edge's
+``WaypointModel`` on onnxruntime (exp-form Mish) and, when ``openvino`` is installed, on OpenVINO
+(Mish-op file), ms per forward pass and per ``detect`` (forward + decode + headland split); against
+them the TF/Keras build of the same network (``bench/tf_clusterway.py``, random weights) run by
+``--tf-python`` (a Python with tensorflow; the project does not install it: ``python3 -m venv
+/tmp/tfvenv && /tmp/tfvenv/bin/pip install tensorflow-cpu``); its forward + decode + split adds our
+decode + split. Each engine runs in a process of its own, the processes alternated round by round.
+Without ``--tf-python`` the TF side is skipped, saying so.
+
+Then, for 800, 1600 and 3200 px square masks (the larger ones tiled from several fields, as a large
 orthomosaic holds several): ms per forward pass (median after warm-up) for torch eager, onnxruntime
-with the Softplus Mish and with the exp-form Mish, at 1 and 2 threads; decoding + clustering
+with the Softplus Mish and with the exp-form Mish (and OpenVINO with the Mish op, when installed),
+at 1 and 2 threads; decoding + clustering
 separately, on an estimation grid encoded from the ground truth (so that the number of waypoints is
 that of a well-trained model, whatever the checkpoint) with the network's own embedding; the peak RSS
 of an edge process (a subprocess that never imports torch) loading the model and running the mask
@@ -129,24 +140,139 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", type=Path, default=None, help="default: the most trained one found")
     parser.add_argument("--repeats", type=int, default=20, help="timed runs per figure at 800 px")
     parser.add_argument("--large-repeats", type=int, default=5, help="timed runs per figure at 1600, 3200 px")
+    parser.add_argument("--tf-python", type=Path, default=None, help="a Python with tensorflow: the TF side")
+    parser.add_argument("--head-to-head-only", action="store_true", help="stop after the head-to-head")
     parser.add_argument("--edge-child", nargs=2, metavar=("MODEL", "MASK"), help=argparse.SUPPRESS)
+    parser.add_argument("--engine-child", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.edge_child:
         edge_child(*args.edge_child)
+        return 0
+    if args.engine_child:
+        engine_child(*args.engine_child)
         return 0
     checkpoint = args.checkpoint or next((p for p in CANDIDATES if p.is_file()), None)
     if checkpoint is None:
         parser.error(f"no checkpoint given and none of {', '.join(map(str, CANDIDATES))} exists")
     print(f"checkpoint {checkpoint}; {os.cpu_count()} cores, load average at start {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory(prefix="bench-infer-") as work:
-        bench(checkpoint, Path(work), args.repeats, args.large_repeats)
+        bench(
+            checkpoint, Path(work), args.repeats, args.large_repeats, args.tf_python, args.head_to_head_only
+        )
     print(
         f"load average at end {os.getloadavg()[0]:.2f} (other work on the machine slows every figure alike)"
     )
     return 0
 
 
-def bench(checkpoint: Path, work: Path, repeats_800: int, repeats_large: int) -> None:
+def has_openvino() -> bool:
+    try:
+        import openvino  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def tf_forward_ms(tf_python: Path, threads: int, mask_path: Path, repeats: int) -> dict:
+    """The TF/Keras build's forward pass in its own process (``bench/tf_clusterway.py``)."""
+    script = Path(__file__).with_name("tf_clusterway.py")
+    done = subprocess.run(
+        [str(tf_python), str(script), "--threads", str(threads), "--mask", str(mask_path),
+         "--repeats", str(repeats)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        raise RuntimeError(f"{tf_python} {script.name} failed: {last}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def engine_child(engine: str, model_path: str, mask_path: str, threads: str, repeats: str) -> None:
+    """One engine in a process of its own: medians of forward and detect (forward + decode + split)."""
+    mask = np.load(mask_path)
+    edge = WaypointModel(model_path, threads=int(threads), engine=engine)
+    edge.detect(mask), edge.detect(mask)  # warm-up
+    times: dict[str, list[float]] = {"forward": [], "detect": []}
+    for _ in range(int(repeats)):
+        for what, run in (("forward", edge.forward), ("detect", edge.detect)):
+            started = time.perf_counter()
+            run(mask)
+            times[what].append((time.perf_counter() - started) * 1000)
+    print(json.dumps({what: statistics.median(t) for what, t in times.items()}))
+
+
+def engine_ms(engine: str, model_path: Path, mask_path: Path, threads: int, repeats: int) -> dict:
+    done = subprocess.run(
+        [sys.executable, __file__, "--engine-child", engine, str(model_path), str(mask_path),
+         str(threads), str(repeats)],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def head_to_head(
+    models: dict[str, Path], work: Path, repeats: int, tf_python: Path | None, rounds: int = 3
+) -> None:
+    """Ours against the TF build on one real 800x800 mask at 1 and 2 threads: each engine in a
+    process of its own (two runtimes' thread pools in one process slow each other), the processes
+    alternated for ``rounds`` rounds; each figure is the median of the rounds' medians."""
+    from headland.edge.labelled import read_mask_png
+
+    dev = sorted(Path("../shared/data/real-curved-dev").glob("*.png"))
+    if dev:
+        mask, source = read_mask_png(dev[0]), f"real mask {dev[0].parent.name}/{dev[0].name}"
+    else:
+        mask, source = tiled_fields(800)[0], "synthetic field (../shared/data missing)"
+    mask_path = work / "head-to-head.npy"
+    np.save(mask_path, mask.astype(np.float32))
+    engines = {"onnxruntime exp-Mish": (models["ort exp-Mish"], "onnxruntime")}
+    if has_openvino():
+        engines["openvino Mish-op"] = (models["ort Softplus-Mish"], "openvino")
+    print(f"head-to-head, {source}: {rounds} rounds of alternated processes, {repeats} runs each")
+    if not has_openvino():
+        print("  (openvino not installed: the OpenVINO engine is skipped; pip install openvino)")
+    if tf_python is None:
+        print("  (TF side skipped: no --tf-python given, a Python with tensorflow)")
+    print(f"{'threads':>7} {'engine':<22} {'forward ms':>10} {'fwd+decode+split ms':>19} {'vs TF':>6}")
+    for threads in THREADS:
+        runs: dict[str, list[dict]] = {name: [] for name in engines}
+        tf_runs: list[dict] = []
+        for _ in range(rounds):
+            if tf_python is not None:
+                try:
+                    tf_runs.append(tf_forward_ms(tf_python, threads, mask_path, repeats))
+                except (RuntimeError, OSError) as err:
+                    print(f"  TF side skipped: {err}")
+                    tf_python, tf_runs = None, []
+            for name, (path, engine) in engines.items():
+                runs[name].append(engine_ms(engine, path, mask_path, threads, repeats))
+        medians = {
+            name: {what: statistics.median(r[what] for r in rs) for what in ("forward", "detect")}
+            for name, rs in runs.items()
+        }
+        ours = medians["onnxruntime exp-Mish"]
+        tf_detect = None
+        if tf_runs:
+            tf_forward = statistics.median(run["ms"] for run in tf_runs)
+            tf_detect = tf_forward + ours["detect"] - ours["forward"]  # + our decode and split
+            label = f"TF {tf_runs[0]['tensorflow']} Keras"
+            each = ", ".join(f"{run['ms']:.1f}" for run in tf_runs)
+            note = f"(forward per round: {each} ms; {tf_runs[0]['parameters']:,} parameters)"
+            print(f"{threads:>7} {label:<22} {tf_forward:>10.1f} {tf_detect:>19.1f} {1:>6.2f}   {note}")
+        for name, m in medians.items():
+            ratio = f"{m['detect'] / tf_detect:>6.2f}" if tf_detect else f"{'-':>6}"
+            each = "per round: " + ", ".join(f"{r['detect']:.1f}" for r in runs[name])
+            print(f"{threads:>7} {name:<22} {m['forward']:>10.1f} {m['detect']:>19.1f} {ratio}   ({each})")
+
+
+def bench(
+    checkpoint: Path,
+    work: Path,
+    repeats_800: int,
+    repeats_large: int,
+    tf_python: Path | None = None,
+    head_to_head_only: bool = False,
+) -> None:
     import torch
 
     from headland.export.onnx_export import export_onnx
@@ -158,8 +284,12 @@ def bench(checkpoint: Path, work: Path, repeats_800: int, repeats_large: int) ->
         "ort exp-Mish": export_onnx(checkpoint, work / "exp.onnx", check=quick).path,
         "ort Softplus-Mish": export_onnx(checkpoint, work / "plain.onnx", exp_mish=False, check=quick).path,
     }
+    head_to_head(models, work, repeats_800, tf_python)
+    if head_to_head_only:
+        return
     net, _ = load_weights(checkpoint)
 
+    engines = ("torch eager", *models, *(("ov Mish-op",) if has_openvino() else ()))
     print(f"\n{'size':>5} {'engine':<18} {'threads':>7} {'ms/pass':>9} {'runs':>5}")
     forward_ms: dict[tuple[int, str, int], float] = {}
     fields = {size: tiled_fields(size) for size in SIZES}
@@ -173,7 +303,10 @@ def bench(checkpoint: Path, work: Path, repeats_800: int, repeats_large: int) ->
             for name, path in models.items():
                 edge = WaypointModel(path, threads=threads)
                 forward_ms[size, name, threads] = median_ms(partial(edge.forward, mask), repeats)
-            for engine in ("torch eager", *models):
+            if has_openvino():
+                edge = WaypointModel(models["ort Softplus-Mish"], threads=threads, engine="openvino")
+                forward_ms[size, "ov Mish-op", threads] = median_ms(partial(edge.forward, mask), repeats)
+            for engine in engines:
                 ms = forward_ms[size, engine, threads]
                 print(f"{size:>5} {engine:<18} {threads:>7} {ms:>9.1f} {repeats:>5}")
 
@@ -199,7 +332,7 @@ def bench(checkpoint: Path, work: Path, repeats_800: int, repeats_large: int) ->
     gflop = 2 * macs / 1e9
     print(f"\nper 800x800 mask: {macs / 1e9:.2f} GMAC = {gflop:.2f} GFLOP (convolutions and linear layers)")
     print(f"assumed peak of one core: {peak:.1f} GFLOP/s = {how}")
-    for engine in ("torch eager", *models):
+    for engine in engines:
         ms = forward_ms[800, engine, 1]
         achieved = gflop / (ms / 1000)
         print(f"  {engine:<18} 1 thread: {achieved:5.1f} GFLOP/s = {achieved / peak:.0%} of the peak")

@@ -51,10 +51,11 @@ def _cmd_plan(args) -> int:
     from headland.edge.plan import DEFAULT_MODEL, PlanError, model_detector, plan_mask
     from headland.mission.rover import load_rover_config
 
-    model_path = args.model or DEFAULT_MODEL
+    shipped = DEFAULT_MODEL if args.engine == "onnxruntime" else DEFAULT_MODEL.with_name(OPENVINO_MODEL_NAME)
+    model_path = args.model or shipped
     try:
         rover = load_rover_config(args.rover)
-        model = WaypointModel(model_path, threads=args.threads)
+        model = WaypointModel(model_path, threads=args.threads, engine=args.engine)
         result = plan_mask(
             args.mask,
             args.out,
@@ -103,7 +104,22 @@ def _add_plan(sub) -> None:
         help="ground sampling distance, m/px, for a mask without georeference (no GNSS output)",
     )
     p.add_argument("--threads", type=positive_int, default=1, help="inference threads (default: 1)")
+    _add_engine(p)
     p.set_defaults(run=_cmd_plan)
+
+
+# The shipped model exported with the ONNX Mish op (`export-onnx --mish-op`), beside the default one.
+OPENVINO_MODEL_NAME = "clusterway-openvino.onnx"
+
+
+def _add_engine(p) -> None:
+    p.add_argument(
+        "--engine",
+        choices=("onnxruntime", "openvino"),
+        default="onnxruntime",
+        help="inference engine (default: onnxruntime); openvino is optional (pip install openvino) and "
+        f"wants a --mish-op export (plan: the shipped {OPENVINO_MODEL_NAME} unless --model is given)",
+    )
 
 
 def _cmd_evaluate(args) -> int:
@@ -128,7 +144,8 @@ def _add_evaluate(sub) -> None:
         default=None,
         help="output folder (default: eval/DATA-METHOD)",
     )
-    p.add_argument("--threads", type=positive_int, default=1, help="onnxruntime threads (default: 1)")
+    p.add_argument("--threads", type=positive_int, default=1, help="inference threads (default: 1)")
+    _add_engine(p)
     p.set_defaults(run=_cmd_evaluate)
 
 

@@ -123,7 +123,7 @@ class BadInput(Exception):
 
 
 def run_evaluate(args) -> int:
-    """Handler of ``headland evaluate`` (args: model, data, method, out, threads); the exit code."""
+    """Handler of ``headland evaluate`` (args: model, data, method, out, threads, engine); the exit code."""
     try:
         return _evaluate(args)
     except BadInput as err:
@@ -137,7 +137,7 @@ def _evaluate(args) -> int:
         raise BadInput(f"unknown method {args.method!r} (choose {', '.join(METHODS)})")
     try:
         read_waypoints(data)
-        model = WaypointModel(args.model, threads=args.threads)
+        model = WaypointModel(args.model, threads=args.threads, engine=getattr(args, "engine", "onnxruntime"))
         results = evaluate_folder(model, data, args.method)
     except (FileNotFoundError, ValueError) as err:  # ModelFormatError and unreadable PNGs included
         raise BadInput(str(err)) from None

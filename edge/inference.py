@@ -6,6 +6,13 @@ without that metadata, pads each mask to the input multiple, runs it, crops the 
 cells that cover the mask, decodes (``edge.grid``) and splits the waypoints into the two headlands.
 
 Coordinates are those of ``edge.grid``: x = column, y = row, in the pixels of the mask given.
+
+Two engines run the file. ``onnxruntime`` (the default, on every platform onnxruntime has a wheel
+for, x86 and aarch64) wants the exp-form Mish that ``export-onnx`` writes by default.
+``openvino`` (optional: ``pip install openvino``) wants a file exported with ``--mish-op``: it fuses
+the ONNX Mish op into the convolutions (oneDNN post-ops on x86, its Arm plugin elsewhere), which
+onnxruntime cannot, and ran the forward pass in about 0.6x of onnxruntime's time
+(``bench/infer.py``). Either engine reads either file; the pairing is only about speed.
 """
 
 from __future__ import annotations
@@ -147,6 +154,45 @@ def session_options(threads: int) -> ort.SessionOptions:
     return options
 
 
+ENGINES = ("onnxruntime", "openvino")
+
+
+class _OpenVinoSession:
+    """The slice of ``ort.InferenceSession`` that ``WaypointModel`` uses, on OpenVINO's CPU plugin."""
+
+    def __init__(self, path: Path, threads: int):
+        try:
+            import openvino as ov
+        except ImportError:
+            raise ModelFormatError(
+                f"{path}: engine 'openvino' asked for, but openvino is not installed (pip install openvino)"
+            ) from None
+        core = ov.Core()
+        try:
+            model = core.read_model(str(path))
+        except RuntimeError as err:
+            raise ModelFormatError(
+                f"{path}: not a loadable ONNX model ({str(err).splitlines()[0]})"
+            ) from None
+        # The ONNX file's metadata_props, as OpenVINO's ONNX reader keeps them.
+        framework = model.get_rt_info()["framework"] if model.has_rt_info("framework") else {}
+        self.metadata = {key: model.get_rt_info(["framework", key]).astype(str) for key in framework}
+        self.input_names = [i.get_any_name() for i in model.inputs]
+        self.output_names = tuple(o.get_any_name() for o in model.outputs)
+        config = {
+            "INFERENCE_NUM_THREADS": threads,
+            "NUM_STREAMS": 1,
+            "PERFORMANCE_HINT": "LATENCY",
+            "INFERENCE_PRECISION_HINT": "f32",  # no bf16 / fp16 on CPUs that have it: outputs as exported
+        }
+        self._compiled = core.compile_model(model, "CPU", config)
+        self._request = self._compiled.create_infer_request()
+
+    def run(self, _names, feed: dict[str, np.ndarray]) -> list[np.ndarray]:
+        results = self._request.infer(feed)
+        return [np.array(results[self._compiled.output(name)]) for name in self.output_names]
+
+
 def _splitter(method: str) -> Splitter:
     if method not in METHODS:
         raise ValueError(f"unknown clustering method {method!r} (choose {', '.join(METHODS)})")
@@ -164,10 +210,22 @@ def pad_to_multiple(mask: np.ndarray, multiple: int) -> np.ndarray:
 class WaypointModel:
     """An exported waypoint network, ready to turn masks into clustered waypoints."""
 
-    def __init__(self, path: Path | str, threads: int = 1):
+    def __init__(self, path: Path | str, threads: int = 1, engine: str = "onnxruntime"):
         self.path = Path(path)
+        if engine not in ENGINES:
+            raise ValueError(f"unknown engine {engine!r} (choose {', '.join(ENGINES)})")
+        self.engine = engine
         if not self.path.is_file():
             raise FileNotFoundError(f"{self.path}: no such model file")
+        if engine == "openvino":
+            self.session = _OpenVinoSession(self.path, threads)
+            self.info = ModelInfo.from_metadata(self.session.metadata, self.path)
+            inputs, outputs = self.session.input_names, self.session.output_names
+            if inputs != [INPUT_NAME] or outputs != OUTPUT_NAMES:
+                raise ModelFormatError(
+                    f"{self.path}: inputs {inputs} / outputs {list(outputs)} are not the expected ones"
+                )
+            return
         try:
             self.session = ort.InferenceSession(
                 str(self.path), session_options(threads), providers=["CPUExecutionProvider"]

@@ -35,6 +35,11 @@ EXIT_CHECK_FAILED = 1
 EXIT_BAD_INPUT = 2
 SLOW_OPS = {"Mish", "Softplus"}  # what the exp-form Mish is there to avoid
 DEFAULT_CHECK = ParityCheck()
+# The "mish" metadata entry: which form the file holds, and which engine runs it fast.
+MISH_FORMS = {
+    True: "exp form (x * n / (n + 2), n = e (e + 2)): for onnxruntime",
+    False: "ONNX Mish op: for OpenVINO, which fuses it into the convolutions (onnxruntime runs it slowly)",
+}
 
 
 class BadInput(Exception):
@@ -156,6 +161,7 @@ def export_onnx(
         "opset": str(OPSET),
         "exporter": f"torch {torch.__version__}, onnx {onnx.__version__}",
         "input": f"{INPUT_NAME}: float32 (1, 1, H, W), 1 = crop row; H, W multiples of {INPUT_MULTIPLE}",
+        "mish": MISH_FORMS[exp_mish],
     }
     onnx.helper.set_model_props(proto, {**meta.to_metadata(), **extras})
     try:
@@ -194,6 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--model-version", default=None, help="version string (default: checkpoint name + hash)"
     )
     parser.add_argument(
+        "--mish-op",
+        action="store_true",
+        help="keep the ONNX Mish op (for the edge's 'openvino' engine) instead of the exp form",
+    )
+    parser.add_argument(
         "--check-data",
         type=Path,
         default=Path("../shared/data"),
@@ -206,7 +217,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         result = export_onnx(
-            args.checkpoint, args.out, args.model_version, check=ParityCheck(data_root=args.check_data)
+            args.checkpoint,
+            args.out,
+            args.model_version,
+            exp_mish=not args.mish_op,
+            check=ParityCheck(data_root=args.check_data),
         )
     except BadInput as err:
         print(f"export-onnx: {err}", file=sys.stderr)

@@ -72,6 +72,18 @@ def test_graph_pins_the_opset_and_leaves_height_and_width_open(exported):
     assert [d.dim_value for d in dims[:2]] == [1, 1] and all(d.dim_param for d in dims[2:])
 
 
+def test_mish_op_flag_keeps_the_onnx_mish_op_for_openvino(exported, tmp_path):
+    checkpoint, default, _ = exported
+    out = tmp_path / "mish-op.onnx"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([str(checkpoint), "--out", str(out), "--mish-op", "--check-data", str(DATA)]) == 0
+    ops = {node.op_type for node in onnx.load(str(out)).graph.node}
+    assert "Mish" in ops and "Exp" not in ops
+    meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    assert meta["mish"].startswith("ONNX Mish op")
+    assert {p.key: p.value for p in onnx.load(str(default)).metadata_props}["mish"].startswith("exp form")
+
+
 def test_onnx_agrees_with_torch_and_the_check_can_fail(exported):
     checkpoint, out, _ = exported
     session = WaypointModel(out).session

@@ -223,3 +223,39 @@ def test_edge_modules_do_not_import_torch():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_openvino_engine_matches_onnxruntime(exported, field, tmp_path):
+    """The optional engine on a --mish-op export: the same metadata, outputs and waypoints as onnxruntime
+    on the default export, at an odd size too (OpenVINO reshapes per input size)."""
+    pytest.importorskip("openvino")
+    checkpoint, default = exported
+    quick = ParityCheck(sizes=((160, 160),), data_root=None, synthetic_masks=1)
+    mish_op = export_onnx(checkpoint, tmp_path / "mish-op.onnx", exp_mish=False, check=quick).path
+    assert "Mish" in {node.op_type for node in onnx.load(str(mish_op)).graph.node}
+    ours, theirs = WaypointModel(default), WaypointModel(mish_op, threads=2, engine="openvino")
+    assert theirs.info == ours.info
+    for mask in (field.mask, field.mask[: 801 - 24, :777]):
+        a, b = ours.forward(mask), theirs.forward(mask)
+        assert b.estimation.shape == a.estimation.shape
+        assert np.abs(a.estimation - b.estimation).max() < 1e-4
+        assert np.abs(a.embedding - b.embedding).max() < 1e-4
+        # Random weights tie many confidences: compare the waypoints as sets, in position order.
+        found, seen = ours.detect(mask), theirs.detect(mask)
+        order_a, order_b = np.lexsort(found.xy.T), np.lexsort(seen.xy.T)
+        np.testing.assert_allclose(seen.xy[order_b], found.xy[order_a], atol=1e-3)
+        assert _partition(seen.label[order_b]) == _partition(found.label[order_a])
+
+
+def test_engine_is_checked(exported, tmp_path):
+    with pytest.raises(ValueError, match="unknown engine 'tensorrt'"):
+        WaypointModel(exported[1], engine="tensorrt")
+    (tmp_path / "weights.onnx").write_bytes(exported[0].read_bytes())
+    pytest.importorskip("openvino")
+    with pytest.raises(ModelFormatError, match=r"weights\.onnx: not a loadable ONNX model"):
+        WaypointModel(tmp_path / "weights.onnx", engine="openvino")
+    bare = onnx.load(str(exported[1]))
+    del bare.metadata_props[:]
+    onnx.save(bare, str(tmp_path / "bare.onnx"))
+    with pytest.raises(ModelFormatError, match=r"bare\.onnx: no headland metadata"):
+        WaypointModel(tmp_path / "bare.onnx", engine="openvino")

@@ -1,0 +1,93 @@
+"""The ClusterWay network as a TF/Keras build, timed: the authors' engine, for bench/infer.py.
+
+    PYTHON_WITH_TENSORFLOW bench/tf_clusterway.py --threads 1 --size 800 --repeats 20
+
+Standalone on purpose (numpy and tensorflow only, no headland import): it runs in a separate
+environment that has TensorFlow, which the project does not install. The layer stack is the one of
+``../shared/reference/model.md`` (72,818 parameters, checked), in NHWC as Keras builds it, with
+random weights (speed only); the forward pass runs under ``tf.function`` with the threads pinned.
+Prints one JSON line: ms per forward pass (median), the parameter count and the TF version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+
+EXPECTED_PARAMETERS = 72_818
+
+
+def build(tf, size: int):
+    layers = tf.keras.layers
+
+    def mish(x):
+        return layers.Activation(lambda t: t * tf.math.tanh(tf.math.softplus(t)))(x)
+
+    def conv(x, filters, kernel, stride=1, bias=True):
+        return layers.Conv2D(filters, kernel, strides=stride, padding="same", use_bias=bias)(x)
+
+    def module(x):
+        y = mish(conv(x, 16, 5))
+        hidden, out = layers.Dense(2, activation="relu"), layers.Dense(16)  # the shared MLP
+        avg = layers.GlobalAveragePooling2D()(y)
+        peak = layers.GlobalMaxPooling2D()(y)
+        gate = layers.Activation("sigmoid")(layers.Add()([out(hidden(avg)), out(hidden(peak))]))
+        y = layers.Multiply()([y, layers.Reshape((1, 1, 16))(gate)])
+        pooled = layers.Concatenate()([
+            layers.Lambda(lambda t: tf.reduce_mean(t, axis=-1, keepdims=True))(y),
+            layers.Lambda(lambda t: tf.reduce_max(t, axis=-1, keepdims=True))(y),
+        ])  # fmt: skip
+        y = layers.Multiply()([y, layers.Activation("sigmoid")(conv(pooled, 1, 7, bias=False))])
+        y = layers.Add()([y, x])
+        return layers.Add()([mish(conv(y, 16, 5, 2)), mish(conv(y, 16, 1, 2))])
+
+    mask = tf.keras.Input((size, size, 1))
+    skip = module(module(mish(conv(mask, 16, 7, 2))))
+    up = mish(layers.Conv2DTranspose(16, 5, strides=2, padding="same")(module(skip)))
+    shared = mish(conv(layers.Concatenate()([up, skip]), 16, 5))
+    raw = conv(shared, 3, 1)
+    estimation = layers.Concatenate()([
+        layers.Activation("sigmoid")(raw[..., :1]), layers.Activation("tanh")(raw[..., 1:])
+    ])  # fmt: skip
+    embedding = conv(mish(conv(mish(conv(shared, 16, 5)), 16, 5)), 3, 1)
+    return tf.keras.Model(mask, [estimation, embedding])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--size", type=int, default=800)
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--mask", default=None, help=".npy (H, W) mask to run (default: random rows)")
+    args = parser.parse_args()
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    import numpy as np
+    import tensorflow as tf
+
+    tf.config.threading.set_intra_op_parallelism_threads(args.threads)
+    tf.config.threading.set_inter_op_parallelism_threads(1)
+    model = build(tf, args.size)
+    if args.mask:
+        x = np.load(args.mask).astype(np.float32).reshape(1, args.size, args.size, 1)
+    else:
+        x = (np.random.default_rng(0).random((1, args.size, args.size, 1)) < 0.1).astype(np.float32)
+    x = tf.constant(x)
+    forward = tf.function(lambda t: model(t, training=False))
+    for _ in range(3):
+        [o.numpy() for o in forward(x)]
+    times = []
+    for _ in range(args.repeats):
+        started = time.perf_counter()
+        [o.numpy() for o in forward(x)]
+        times.append((time.perf_counter() - started) * 1000)
+    print(json.dumps({
+        "ms": statistics.median(times), "parameters": int(model.count_params()),
+        "expected_parameters": EXPECTED_PARAMETERS, "tensorflow": tf.__version__, "threads": args.threads,
+    }))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
