@@ -55,6 +55,7 @@ class Run:
     ok: bool  # the client reported success
     seconds: float
     holds: bool  # the vehicle holds exactly the mission, whatever the client reported
+    why: str = ""  # what the client reported, when it failed
 
     @property
     def false_failure(self) -> bool:
@@ -84,27 +85,27 @@ def _proxy(loss: float, seed: int, vehicle_port: int | None) -> LossyLink:
     )
 
 
-def cli_upload(plan: Path, connection: str, *extra: str) -> tuple[bool, float]:
-    """`headland upload`: (reported the upload done, seconds from start to that report)."""
+def cli_upload(plan: Path, connection: str, *extra: str) -> tuple[bool, float, str]:
+    """`headland upload`: (reported the upload done, seconds from start to that report, its error)."""
     start = time.monotonic()
     command = [*CLI, "upload", str(plan), "--to", connection, "--heartbeat-timeout", "10", *extra]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         for line in process.stdout:
             if " uploaded " in line:
-                return True, time.monotonic() - start
-        return False, time.monotonic() - start
+                return True, time.monotonic() - start, ""
+        return False, time.monotonic() - start, process.stderr.read().strip()
     finally:
         process.terminate()  # the parameter check after the upload is not what is measured here
         process.wait()
 
 
-def library_upload(connection: str, mission: list[MissionItem]) -> tuple[bool, float]:
+def library_upload(connection: str, mission: list[MissionItem]) -> tuple[bool, float, str]:
     with VehicleLink(connection) as link:
         link.wait_heartbeat(10.0)  # not timed: MAVSDK beats once a second
         start = time.monotonic()
         result = MissionClient(link).upload_verified(mission)
-        return result.ok, time.monotonic() - start
+        return result.ok, time.monotonic() - start, "" if result.ok else result.message
 
 
 def mavproxy_upload(
@@ -154,15 +155,15 @@ def mavsdk_run(client: str, mission: list[MissionItem], files: dict[str, Path], 
             return [it.command for it in vehicle.stored] == [it.command for it in mission]
 
         if client == "headland upload":
-            ok, seconds = cli_upload(files["plan"], connection)
+            ok, seconds, why = cli_upload(files["plan"], connection)
         elif client == "headland upload --no-verify":
-            ok, seconds = cli_upload(files["plan"], connection, "--no-verify")
+            ok, seconds, why = cli_upload(files["plan"], connection, "--no-verify")
         elif client == "library upload_verified":
-            ok, seconds = library_upload(connection, mission)
+            ok, seconds, why = library_upload(connection, mission)
         else:
             ok, seconds = mavproxy_upload(files["waypoints"], connection, holds_commands, mavproxy_limit)
-            return Run(ok, seconds, holds_commands())
-        return Run(ok, seconds, holds())
+            return Run(ok, seconds, holds_commands(), "" if ok else "the vehicle did not get the mission")
+        return Run(ok, seconds, holds(), why)
 
 
 def sitl_run(plan: Path, mission: list[MissionItem], loss: float, seed: int) -> Run:
@@ -172,10 +173,10 @@ def sitl_run(plan: Path, mission: list[MissionItem], loss: float, seed: int) -> 
         with ardupilot.ArduRoverSitl((44.6227, 8.0296, 240.0, 0.0), serial1=serial1) as sitl:
             with ardupilot.connect(sitl) as clean:
                 ardupilot.wait_position(clean)  # mission storage ready: no NO_SPACE in the figures
-                ok, seconds = cli_upload(plan, f"udpout:{LOOPBACK}:{proxy.client_port}")
+                ok, seconds, why = cli_upload(plan, f"udpout:{LOOPBACK}:{proxy.client_port}")
                 stored = MissionClient(clean).download()
                 holds = stored.ok and first_difference(mission, stored.items, MissionType.MISSION) is None
-                return Run(ok, seconds, holds)
+                return Run(ok, seconds, holds, why)
 
 
 def report(vehicle: str, loss: float, client: str, runs: list[Run]) -> None:
@@ -185,6 +186,9 @@ def report(vehicle: str, loss: float, client: str, runs: list[Run]) -> None:
     ok = f"{sum(r.ok for r in runs)}/{len(runs)}"
     false = sum(r.false_failure for r in runs)
     print(f"{vehicle:<9} {loss:>4.0%}  {client:<28} {ok:>6} {false:>6} {median} {longest}", flush=True)
+    for seed, run in enumerate(runs, start=1):
+        if not run.ok:
+            print(f"    seed {seed}: {run.why[-300:]}", flush=True)
 
 
 def main() -> None:
