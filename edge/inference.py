@@ -18,6 +18,7 @@ onnxruntime cannot, and ran the forward pass in about 0.6x of onnxruntime's time
 from __future__ import annotations
 
 import json
+from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -158,7 +159,14 @@ ENGINES = ("onnxruntime", "openvino")
 
 
 class _OpenVinoSession:
-    """The slice of ``ort.InferenceSession`` that ``WaypointModel`` uses, on OpenVINO's CPU plugin."""
+    """The slice of ``ort.InferenceSession`` that ``WaypointModel`` uses, on OpenVINO's CPU plugin.
+
+    The graph is compiled for each input size it meets (the last ``SHAPES_KEPT`` stay compiled):
+    with H and W fixed, OpenVINO ran 800x800 in 0.84x of the time its dynamic-shape graph took, for
+    a compilation of about 0.13 s per new size.
+    """
+
+    SHAPES_KEPT = 4
 
     def __init__(self, path: Path, threads: int):
         try:
@@ -167,30 +175,44 @@ class _OpenVinoSession:
             raise ModelFormatError(
                 f"{path}: engine 'openvino' asked for, but openvino is not installed (pip install openvino)"
             ) from None
-        core = ov.Core()
+        self._core = ov.Core()
         try:
-            model = core.read_model(str(path))
+            self._model = self._core.read_model(str(path))
         except RuntimeError as err:
             raise ModelFormatError(
                 f"{path}: not a loadable ONNX model ({str(err).splitlines()[0]})"
             ) from None
         # The ONNX file's metadata_props, as OpenVINO's ONNX reader keeps them.
+        model = self._model
         framework = model.get_rt_info()["framework"] if model.has_rt_info("framework") else {}
         self.metadata = {key: model.get_rt_info(["framework", key]).astype(str) for key in framework}
         self.input_names = [i.get_any_name() for i in model.inputs]
         self.output_names = tuple(o.get_any_name() for o in model.outputs)
-        config = {
+        self._config = {
             "INFERENCE_NUM_THREADS": threads,
             "NUM_STREAMS": 1,
             "PERFORMANCE_HINT": "LATENCY",
             "INFERENCE_PRECISION_HINT": "f32",  # no bf16 / fp16 on CPUs that have it: outputs as exported
         }
-        self._compiled = core.compile_model(model, "CPU", config)
-        self._request = self._compiled.create_infer_request()
+        self._compiled: OrderedDict[tuple[int, ...], tuple[object, object]] = OrderedDict()
+
+    def _request(self, shape: tuple[int, ...]):
+        if shape in self._compiled:
+            self._compiled.move_to_end(shape)
+        else:
+            sized = self._model.clone()
+            sized.reshape({self.input_names[0]: list(shape)})
+            compiled = self._core.compile_model(sized, "CPU", self._config)
+            self._compiled[shape] = compiled, compiled.create_infer_request()
+            while len(self._compiled) > self.SHAPES_KEPT:
+                self._compiled.popitem(last=False)
+        return self._compiled[shape]
 
     def run(self, _names, feed: dict[str, np.ndarray]) -> list[np.ndarray]:
-        results = self._request.infer(feed)
-        return [np.array(results[self._compiled.output(name)]) for name in self.output_names]
+        (array,) = feed.values()
+        compiled, request = self._request(array.shape)
+        results = request.infer(feed)
+        return [np.array(results[compiled.output(name)]) for name in self.output_names]
 
 
 def _splitter(method: str) -> Splitter:
