@@ -247,3 +247,19 @@ def test_read_back_stops_at_the_callers_deadline(vehicle):
     assert not result.ok
     assert "mission download did not finish by its deadline (0 of 30 items read)" in result.message
     assert 4.0 <= result.elapsed < 6.0  # not stopped by the 1 s silence timeout: the vehicle beats
+
+
+def test_upload_the_vehicle_dropped_while_it_beats_is_started_again(vehicle):
+    mission = field_mission(100)
+    outage: list[float] = []  # from the first copy of item 50, no item gets through for 4 s
+
+    def uplink(packet: bytes) -> bool:
+        if not outage and _is(packet, "MISSION_ITEM_INT", seq=50):
+            outage.append(time.monotonic())
+        return bool(outage) and time.monotonic() < outage[0] + 4.0 and _is(packet, "MISSION_ITEM_INT")
+
+    with LossyLink(vehicle.port, drop_uplink_if=uplink, max_seconds=60) as proxy, connect(proxy) as link:
+        result = MissionClient(link, silence_timeout=2.0).upload_verified(mission)
+    assert result.ok, result.message
+    assert same(mission, result.items, MissionType.MISSION)
+    assert vehicle.stored_counts == [100] and result.elapsed > 4.0  # MAVSDK gave the first one up

@@ -70,7 +70,8 @@ class MissionClient:
     final_ack_wait: after the last item, how long to wait for the final MISSION_ACK; when that ACK
     is lost (or ArduPilot answers a resent item with ERROR), the read-back decides, verified or not.
     read_deadline: the longest one download or read-back may take in all; it goes on while the
-    vehicle answers, however often the link breaks it off.
+    vehicle answers, however often the link breaks it off. An upload the vehicle drops while it
+    still beats is started again within the same time.
     """
 
     def __init__(
@@ -165,27 +166,40 @@ class MissionClient:
         return read_back
 
     def _upload(self, items: list[MissionItem], mission_type: MissionType) -> str | None:
-        """One upload (see ItemSender); None when the final ACK confirmed it, else why it is unconfirmed."""
+        """Upload (see ItemSender); None when the final ACK confirmed it, else why it is unconfirmed.
+
+        A vehicle that stops asking for items but still beats has dropped the upload (MAVSDK does
+        after a few out-of-sequence items in a row): it is started again with MISSION_COUNT, until
+        read_deadline.
+        """
         kind = mission_type.name.lower()
         progress = self.progress
-        sender = ItemSender(
-            self.link, self.timer, items, mission_type, silence_timeout=self.silence_timeout,
-            final_ack_wait=self.final_ack_wait, no_space_grace=self.no_space_grace,
-            progress=(lambda done, total: progress(f"upload {kind}", done, total)) if progress else None,
-        )  # fmt: skip
-        try:
-            return sender.run()
-        except UploadRefused as refused:
-            raise TransferFailed(
-                f"{refusal(refused.result, f'the {kind} upload')}: {_partial(sender)}"
-            ) from None
-        except UploadSilent:
-            silent = f"nothing for {self.silence_timeout:g} s"
-            raise TransferFailed(
-                f"autopilot stopped answering during the {kind} upload ({silent}): {_partial(sender)}"
-            ) from None
-        finally:
-            self._retransmissions += sender.retransmissions
+        deadline = time.monotonic() + self.read_deadline
+        while True:
+            sender = ItemSender(
+                self.link, self.timer, items, mission_type, silence_timeout=self.silence_timeout,
+                final_ack_wait=self.final_ack_wait, no_space_grace=self.no_space_grace,
+                progress=(lambda done, total: progress(f"upload {kind}", done, total)) if progress else None,
+            )  # fmt: skip
+            try:
+                return sender.run()
+            except UploadRefused as refused:
+                raise TransferFailed(
+                    f"{refusal(refused.result, f'the {kind} upload')}: {_partial(sender)}"
+                ) from None
+            except UploadSilent:
+                if time.monotonic() < deadline and self._still_beating():
+                    continue
+                silent = f"nothing for {self.silence_timeout:g} s"
+                raise TransferFailed(
+                    f"autopilot stopped answering during the {kind} upload ({silent}): {_partial(sender)}"
+                ) from None
+            finally:
+                self._retransmissions += sender.retransmissions
+
+    def _still_beating(self) -> bool:
+        wait = min(2.0, self.silence_timeout)  # HEARTBEAT comes once a second
+        return self.link.receive({"HEARTBEAT"}, time.monotonic() + wait) is not None
 
     def _download(self, mission_type: MissionType, stage: str) -> list[MissionItem]:
         stage = f"{stage} {mission_type.name.lower()}"
