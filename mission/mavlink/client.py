@@ -198,8 +198,8 @@ class MissionClient:
                 self._retransmissions += sender.retransmissions
 
     def _still_beating(self) -> bool:
-        wait = min(2.0, self.silence_timeout)  # HEARTBEAT comes once a second
-        return self.link.receive({"HEARTBEAT"}, time.monotonic() + wait) is not None
+        """A HEARTBEAT within the silence timeout (one a second; on a lossy link some are lost)."""
+        return self.link.receive({"HEARTBEAT"}, time.monotonic() + self.silence_timeout) is not None
 
     def _download(self, mission_type: MissionType, stage: str) -> list[MissionItem]:
         stage = f"{stage} {mission_type.name.lower()}"
