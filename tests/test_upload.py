@@ -241,12 +241,13 @@ def test_read_back_goes_on_after_the_vehicle_abandons_it(vehicle):
 def test_read_back_stops_at_the_callers_deadline(vehicle):
     no_items = LossyLink(vehicle.port, drop_downlink_if=lambda p: _is(p, "MISSION_ITEM_INT"), max_seconds=60)
     with no_items as proxy, connect(proxy) as link:
-        client = MissionClient(link, silence_timeout=1.0, read_deadline=4.0)
+        # MAVSDK beats once a second: a silence timeout of two leaves room for a loaded machine.
+        client = MissionClient(link, silence_timeout=2.0, read_deadline=5.0)
         assert client.upload(field_mission(30)).ok
         result = client.download()
     assert not result.ok
     assert "mission download did not finish by its deadline (0 of 30 items read)" in result.message
-    assert 4.0 <= result.elapsed < 6.0  # not stopped by the 1 s silence timeout: the vehicle beats
+    assert 5.0 <= result.elapsed < 7.0  # not stopped by the 2 s silence timeout: the vehicle beats
 
 
 def test_upload_the_vehicle_dropped_while_it_beats_is_started_again(vehicle):
