@@ -22,6 +22,7 @@ import argparse
 import json
 import math
 import os
+import re
 import shutil
 import statistics
 import subprocess
@@ -111,14 +112,16 @@ def library_upload(connection: str, mission: list[MissionItem]) -> tuple[bool, f
 def mavproxy_upload(
     waypoints: Path, connection: str, holds: Callable[[], bool], limit: float
 ) -> tuple[bool, float]:
-    """MAVProxy's `wp load`, typed once it is online; done when the vehicle holds the mission."""
+    """MAVProxy's `wp load`, typed once it is online; done when the vehicle holds the mission (or,
+    where ``holds`` is None, when MAVProxy says it sent the last item the vehicle asked for: it does
+    not wait for the final ACK)."""
     with tempfile.TemporaryDirectory(prefix="mavproxy-") as state:
         process = subprocess.Popen(
             [MAVPROXY, f"--master={connection}", f"--state-basedir={state}", f"--logfile={state}/log"],
             cwd=state, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         )  # fmt: skip
-        online = threading.Event()
-        threading.Thread(target=_watch_online, args=(process, online), daemon=True).start()
+        online, accepted = threading.Event(), threading.Event()
+        threading.Thread(target=_watch_online, args=(process, online, accepted), daemon=True).start()
         try:
             if not online.wait(30.0):
                 return False, 0.0
@@ -127,7 +130,7 @@ def mavproxy_upload(
             process.stdin.write(f"wp load {waypoints}\n".encode())
             process.stdin.flush()
             while time.monotonic() - start < limit:
-                if holds():
+                if accepted.is_set() if holds is None else holds():
                     return True, time.monotonic() - start
                 time.sleep(0.05)
             return False, time.monotonic() - start
@@ -136,10 +139,12 @@ def mavproxy_upload(
             process.wait()
 
 
-def _watch_online(process: subprocess.Popen, online: threading.Event) -> None:
+def _watch_online(process: subprocess.Popen, online: threading.Event, accepted: threading.Event) -> None:
     for line in iter(process.stdout.readline, b""):
         if b"online system" in line:
             online.set()
+        if re.search(rb"Loaded \d+ \w+ in ", line):  # it sent the item the vehicle asked for last
+            accepted.set()
 
 
 def mavsdk_run(client: str, mission: list[MissionItem], files: dict[str, Path], loss: float, seed: int,
@@ -166,17 +171,34 @@ def mavsdk_run(client: str, mission: list[MissionItem], files: dict[str, Path], 
         return Run(ok, seconds, holds(), why)
 
 
-def sitl_run(plan: Path, mission: list[MissionItem], loss: float, seed: int) -> Run:
-    """`headland upload` (verified) to a fresh ArduPilot Rover SITL through the proxy on its SERIAL1."""
+def sitl_run(
+    client: str,
+    files: dict[str, Path],
+    mission: list[MissionItem],
+    loss: float,
+    seed: int,
+    mavproxy_limit: float,
+) -> Run:
+    """One upload to a fresh ArduPilot Rover SITL through the proxy on its SERIAL1, checked after by a
+    clean read-back on SERIAL0."""
     with _proxy(loss, seed, None) as proxy:
         serial1 = f"udpclient:{LOOPBACK}:{proxy.vehicle_side_port}"
         with ardupilot.ArduRoverSitl((44.6227, 8.0296, 240.0, 0.0), serial1=serial1) as sitl:
             with ardupilot.connect(sitl) as clean:
                 ardupilot.wait_position(clean)  # mission storage ready: no NO_SPACE in the figures
-                ok, seconds, why = cli_upload(plan, f"udpout:{LOOPBACK}:{proxy.client_port}")
+                connection = f"udpout:{LOOPBACK}:{proxy.client_port}"
+                if client == "MAVProxy wp load":
+                    # Timed to MAVProxy's own "Loaded N waypoints in": its upload done, unverified.
+                    ok, seconds = mavproxy_upload(files["waypoints"], connection, None, mavproxy_limit)
+                    why = "" if ok else "MAVProxy did not finish the upload"
+                else:
+                    ok, seconds, why = cli_upload(files["plan"], connection, *client.split()[2:])
                 stored = MissionClient(clean).download()
-                holds = stored.ok and first_difference(mission, stored.items, MissionType.MISSION) is None
-                return Run(ok, seconds, holds, why)
+                # MAVProxy sends float MISSION_ITEMs, whose lat/lon lose precision: commands only
+                same = stored.ok and [it.command for it in stored.items] == [it.command for it in mission]
+                if client != "MAVProxy wp load":
+                    same = stored.ok and first_difference(mission, stored.items, MissionType.MISSION) is None
+                return Run(ok, seconds, same, why)
 
 
 def report(vehicle: str, loss: float, client: str, runs: list[Run]) -> None:
@@ -202,7 +224,10 @@ def main() -> None:
     )  # fmt: skip
     parser.add_argument("--mavproxy-limit", type=float, default=90.0, help="s before a wp load has failed")
     parser.add_argument("--sitl-seeds", type=int, default=5, help="ArduPilot SITL runs (0: none)")
-    parser.add_argument("--sitl-loss", type=float, default=0.3)
+    parser.add_argument("--sitl-loss", type=float, nargs="+", default=[0.3])
+    parser.add_argument(
+        "--sitl-clients", nargs="+", default=["cli"], choices=["cli", "no-verify", "mavproxy"],
+    )  # fmt: skip
     args = parser.parse_args()
     names = {
         "cli": "headland upload", "no-verify": "headland upload --no-verify",
@@ -226,10 +251,15 @@ def main() -> None:
         elif args.sitl_seeds:
             out = Path(folder) / "example"
             subprocess.run([*CLI, "plan", str(EXAMPLE), "--out", str(out)], check=True, capture_output=True)
-            plan = out / "vineyard.plan"
-            example = read_plan(str(plan)).mission
-            runs = [sitl_run(plan, example, args.sitl_loss, s) for s in range(1, args.sitl_seeds + 1)]
-            report("ArduPilot", args.sitl_loss, f"headland upload ({len(example)} items)", runs)
+            example_files = {"plan": out / "vineyard.plan", "waypoints": out / "vineyard.waypoints"}
+            example = read_plan(str(example_files["plan"])).mission
+            for loss in args.sitl_loss:
+                for client in [names[c] for c in args.sitl_clients if c != "mavproxy" or MAVPROXY]:
+                    runs = [
+                        sitl_run(client, example_files, example, loss, s, args.mavproxy_limit)
+                        for s in range(1, args.sitl_seeds + 1)
+                    ]
+                    report("ArduPilot", loss, f"{client} ({len(example)} items)", runs)
 
 
 if __name__ == "__main__":
