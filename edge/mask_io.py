@@ -471,28 +471,39 @@ def _rows(
     low, high = float(sample.min()), float(sample.max())
     if low == high:
         raise MaskError(path, f"no crop rows: every pixel has the value {low:g}")
-    span = high - low
-    near = np.count_nonzero((sample <= low + NEAR_LEVEL * span) | (sample >= high - NEAR_LEVEL * span))
-    if near < MIN_TWO_LEVEL_SHARE * sample.size:
-        raise MaskError(
-            path,
-            f"not a two-level mask: only {near / sample.size:.0%} of the pixels lie near its darkest "
-            f"({low:g}) or lightest ({high:g}) value (a photo, or a soft probability map? threshold it)",
-        )
+    _check_two_levels(path, sample, low, high)
     dark = values < (low + high) / 2
     dark_share = np.count_nonzero(dark if valid is None else dark & valid) / sample.size
-    if polarity == "auto":
-        if MAX_ROW_SHARE_AUTO < dark_share < 1 - MAX_ROW_SHARE_AUTO:
-            raise MaskError(
-                path,
-                f"cannot tell crop rows from ground: {dark_share:.0%} of the pixels are dark and "
-                f"{1 - dark_share:.0%} light (rows should be the smaller part); set the polarity",
-            )
-        polarity = "dark-rows" if dark_share < 0.5 else "light-rows"
+    polarity = _polarity(path, dark_share, polarity)
     rows = dark if polarity == "dark-rows" else ~dark
     if valid is not None:
         rows &= valid
     return rows, polarity
+
+
+def _check_two_levels(path: Path, values: np.ndarray, low: float, high: float) -> None:
+    """Refuse an image whose pixels do not mostly sit at its two extreme levels."""
+    span = high - low
+    near = np.count_nonzero((values <= low + NEAR_LEVEL * span) | (values >= high - NEAR_LEVEL * span))
+    if near < MIN_TWO_LEVEL_SHARE * values.size:
+        raise MaskError(
+            path,
+            f"not a two-level mask: only {near / values.size:.0%} of the pixels lie near its darkest "
+            f"({low:g}) or lightest ({high:g}) value (a photo, or a soft probability map? threshold it)",
+        )
+
+
+def _polarity(path: Path, dark_share: float, polarity: Polarity) -> str:
+    """Which level is crop row: as asked, or on "auto" the smaller part of the field."""
+    if polarity != "auto":
+        return polarity
+    if MAX_ROW_SHARE_AUTO < dark_share < 1 - MAX_ROW_SHARE_AUTO:
+        raise MaskError(
+            path,
+            f"cannot tell crop rows from ground: {dark_share:.0%} of the pixels are dark and "
+            f"{1 - dark_share:.0%} light (rows should be the smaller part); set the polarity",
+        )
+    return "dark-rows" if dark_share < 0.5 else "light-rows"
 
 
 def _row_share(
@@ -513,24 +524,10 @@ def _row_share(
         low, high = min(low, float(own.min())), max(high, float(own.max()))
     if low == high:
         raise MaskError(path, f"no crop rows: every pixel has the value {low:g}")
-    span = high - low
-    near = np.count_nonzero((own <= low + NEAR_LEVEL * span) | (own >= high - NEAR_LEVEL * span))
-    if own.size and near < MIN_TWO_LEVEL_SHARE * own.size:
-        raise MaskError(
-            path,
-            f"not a two-level mask: only {near / own.size:.0%} of the pixels lie near its darkest "
-            f"({low:g}) or lightest ({high:g}) value (a photo, or a soft probability map? threshold it)",
-        )
-    dark = np.clip((high - values) / span, 0.0, 1.0).astype(np.float32)  # share at the dark level
-    dark_share = float(dark[valid].mean())
-    if polarity == "auto":
-        if MAX_ROW_SHARE_AUTO < dark_share < 1 - MAX_ROW_SHARE_AUTO:
-            raise MaskError(
-                path,
-                f"cannot tell crop rows from ground: {dark_share:.0%} of the pixels are dark and "
-                f"{1 - dark_share:.0%} light (rows should be the smaller part); set the polarity",
-            )
-        polarity = "dark-rows" if dark_share < 0.5 else "light-rows"
+    if own.size:
+        _check_two_levels(path, own, low, high)
+    dark = np.clip((high - values) / (high - low), 0.0, 1.0).astype(np.float32)  # share at the dark level
+    polarity = _polarity(path, float(dark[valid].mean()), polarity)
     share = dark if polarity == "dark-rows" else np.subtract(1.0, dark, out=dark)
     share[~valid] = 0.0
     return share, polarity

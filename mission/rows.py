@@ -69,7 +69,7 @@ def _deletable(first: bool) -> np.ndarray:
     codes = np.arange(256)
     n = [(codes >> i) & 1 for i in range(8)]
     count = sum(n)
-    crossings = sum((n[i] == 0) & (n[(i + 1) % 8] == 1) for i in range(8))
+    crossings = _crossings(n)
     p2, p4, p6, p8 = n[0], n[2], n[4], n[6]
     if first:
         side = ((p2 & p4 & p6) == 0) & ((p4 & p6 & p8) == 0)
