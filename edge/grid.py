@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.neighbors import NearestNeighbors
+from scipy.spatial import cKDTree
 
 CELL = 8
 HALF = CELL / 2
@@ -93,11 +93,8 @@ def suppress(xy_by_confidence: np.ndarray, radius: float) -> np.ndarray:
     n = len(xy_by_confidence)
     if n == 0 or radius <= 0:
         return np.arange(n)
-    neighbours = NearestNeighbors(radius=radius).fit(xy_by_confidence)
     # Strictly within the radius, so two waypoints exactly t_sup apart both survive.
-    near = neighbours.radius_neighbors(
-        xy_by_confidence, radius=np.nextafter(radius, 0), return_distance=False
-    )
+    near = cKDTree(xy_by_confidence).query_ball_point(xy_by_confidence, r=np.nextafter(radius, 0))
     dropped = np.zeros(n, bool)
     kept = []
     for i in range(n):

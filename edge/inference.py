@@ -27,8 +27,7 @@ import numpy as np
 import onnxruntime as ort
 from onnxruntime.capi.onnxruntime_pybind11_state import Fail, InvalidGraph, InvalidProtobuf
 
-from headland.edge import baselines
-from headland.edge.clustering import split_by_embedding, split_by_position
+from headland.edge.clustering import split_by_embedding, split_by_lanes, split_by_position
 from headland.edge.grid import CELL, NO_CLUSTER, decode
 
 FORMAT_VERSION = "1"
@@ -51,10 +50,19 @@ OUTPUT_LAYOUT = json.dumps(
 # method name -> labels 0 / 1 from (positions (N, 2), embeddings (N, D), mask (H, W))
 Splitter = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 METHODS: dict[str, Splitter] = {
+    "lanes": split_by_lanes,  # the network's split made consistent with the mask's lanes
     "contrastive": lambda xy, embedding, mask: split_by_embedding(embedding),
     "kmeans": lambda xy, embedding, mask: split_by_position(xy),
-    "dbscan": lambda xy, embedding, mask: baselines.deepway_split(xy, mask),
+    "dbscan": lambda xy, embedding, mask: _deepway_split(xy, mask),
 }
+
+
+def _deepway_split(xy: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    # Imported when asked for: the baseline needs sklearn (DBSCAN), whose import costs ~1 s of the
+    # start-up of `headland plan`, which never runs it.
+    from headland.edge.baselines import deepway_split
+
+    return deepway_split(xy, mask)
 
 
 # Field annotations are strings under "from __future__ import annotations"; these parse the values.

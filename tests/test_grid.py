@@ -56,3 +56,32 @@ def test_suppression_keeps_the_strongest_of_a_chain():
     xy = np.array([[0.0, 0.0], [5.0, 0.0], [10.0, 0.0]])
     assert list(suppress(xy, 6.0)) == [0, 2]
     assert CELL == 8
+
+
+def sklearn_suppress(xy: np.ndarray, radius: float) -> list[int]:
+    """The former suppression, on sklearn's radius neighbours: the reference for the cKDTree one."""
+    from sklearn.neighbors import NearestNeighbors
+
+    near = (
+        NearestNeighbors(radius=radius)
+        .fit(xy)
+        .radius_neighbors(xy, radius=np.nextafter(radius, 0), return_distance=False)
+    )
+    dropped, kept = np.zeros(len(xy), bool), []
+    for i in range(len(xy)):
+        if not dropped[i]:
+            kept.append(i)
+            dropped[near[i]] = True
+    return kept
+
+
+def test_suppression_matches_sklearns_radius_neighbours():
+    rng = np.random.default_rng(3)
+    for index in range(60):
+        n = int(rng.integers(1, 400))
+        if index % 2:  # on the lattice of cell centres: many pairs exactly 8 px apart
+            xy = (rng.integers(0, 30, (n, 2)) * CELL + 3.5).astype(float)
+        else:
+            xy = rng.uniform(0, 200, (n, 2))
+        for radius in (6.0, 8.0, 8.5):
+            assert list(suppress(xy, radius)) == sklearn_suppress(xy, radius)
