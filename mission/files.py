@@ -74,7 +74,7 @@ def waypoints_text(mission: list[MissionItem]) -> str:
 
 
 def _line(lonlat: np.ndarray) -> list[list[float]]:
-    return [[round(float(x), 9), round(float(y), 9)] for x, y in lonlat]
+    return [[round(x, 9), round(y, 9)] for x, y in np.asarray(lonlat, float).tolist()]
 
 
 def geojson(
@@ -143,5 +143,31 @@ def geojson(
     return {"type": "FeatureCollection", "features": features}
 
 
-def dumps(obj: dict) -> str:
-    return json.dumps(obj, indent=1, allow_nan=False)
+# Nesting levels laid out one entry a line; anything deeper is one compact line (a mission item, a
+# GeoJSON feature). Python's C encoder writes only unindented JSON: indenting every level took the
+# pure-Python encoder 25 ms for the example's .plan and GeoJSON, this takes about 2 ms.
+INDENTED_LEVELS = 3
+
+
+def dumps(obj: dict, levels: int = INDENTED_LEVELS) -> str:
+    """JSON text, NaN refused: the outer ``levels`` indented by one space a level, the rest compact."""
+    return _dumps(obj, levels, "")
+
+
+def _dumps(obj, levels: int, indent: str) -> str:
+    if (
+        levels <= 0
+        or not isinstance(obj, (dict, list))
+        or not obj
+        or (isinstance(obj, dict) and not all(isinstance(k, str) for k in obj))
+    ):
+        return json.dumps(obj, allow_nan=False)
+    inner = indent + " "
+    if isinstance(obj, dict):
+        entries = [f"{json.dumps(k)}: {_dumps(v, levels - 1, inner)}" for k, v in obj.items()]
+        brackets = "{}"
+    else:
+        entries = [_dumps(v, levels - 1, inner) for v in obj]
+        brackets = "[]"
+    body = f",\n{inner}".join(entries)
+    return f"{brackets[0]}\n{inner}{body}\n{indent}{brackets[1]}"

@@ -13,6 +13,7 @@ from headland.edge.georef import GeoTransformer
 from headland.edge.labelled import LabelledMask, read_waypoints
 from headland.edge.mask_io import read_mask
 from headland.edge.plan import PlanError, plan_mask
+from headland.mission import files
 from headland.mission.items import Command
 from headland.mission.rover import RoverConfig
 
@@ -160,3 +161,25 @@ def test_a_lane_the_detector_missed_is_planned_and_marked_inferred(tmp_path):
     collection = json.loads((result.out_dir / "vineyard.geojson").read_text())
     kinds = [f["properties"]["kind"] for f in collection["features"]]
     assert kinds.count("inferred_lane_end") == 2 and kinds.count("waypoint") == len(field.waypoints) - 2
+
+
+def test_plan_and_geojson_text_one_mission_item_and_one_feature_a_line(planned):
+    result, _, _ = planned
+    plan_text = (result.out_dir / "vineyard.plan").read_text()
+    plan = json.loads(plan_text)
+    items = plan["mission"]["items"]
+    item_lines = [line for line in plan_text.splitlines() if '"type": "SimpleItem"' in line]
+    assert len(item_lines) == len(items) > 0
+    assert [json.loads(line.strip().rstrip(",")) for line in item_lines] == items
+    geojson_text = (result.out_dir / "vineyard.geojson").read_text()
+    features = json.loads(geojson_text)["features"]
+    geometry_lines = [line for line in geojson_text.splitlines() if line.lstrip().startswith('"geometry"')]
+    assert len(geometry_lines) == len(features)
+
+
+def test_dumps_round_trips_and_refuses_nan():
+    obj = {"a": [1, {"b": [2.5, None, "x"]}, []], "c": {}, "d": {"e": {"f": [True]}}, "g": 1e-9}
+    for levels in (0, 1, 2, 3, 6):
+        assert json.loads(files.dumps(obj, levels)) == obj
+    with pytest.raises(ValueError):
+        files.dumps({"a": [{"b": math.nan}]})
