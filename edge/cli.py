@@ -134,9 +134,10 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--data", type=Path, required=True, help="folder of mask PNGs + waypoints.csv")
     p.add_argument(
         "--method",
-        choices=("contrastive", "kmeans", "dbscan"),
-        default="contrastive",
-        help="headland split: the network's embeddings or a baseline (default: contrastive)",
+        choices=("lanes", "contrastive", "kmeans", "dbscan"),
+        default="lanes",
+        help="headland split: lanes (default, what the planner uses: the network's split made "
+        "consistent with the lanes of the mask), contrastive (the network's raw split) or a baseline",
     )
     p.add_argument(
         "--out",

@@ -4,6 +4,10 @@ Writes to the output folder: ``table.txt`` (the paper's table row: AP_2..AP_8, a
 clustering error), ``images.csv`` (one line per mask) and ``worst.png`` (the masks with the most
 mistakes: the mask, its ground truth and the predictions coloured by headland). The clustering
 method can be swapped for the baselines, so one command fills every row of the comparison.
+
+The default method, ``lanes``, is the split the planner acts on: the network's embedding split made
+consistent with the lanes found in the mask (``mission.headland_split``). ``contrastive`` is the
+network's raw split (K-means on the embeddings), ``kmeans`` and ``dbscan`` the paper's baselines.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from headland.edge.inference import METHODS, WaypointModel
 from headland.edge.labelled import LabelledMask, iter_folder, read_waypoints
 from headland.edge.metrics import ImageEval, evaluate, format_table, match_predictions
 
+DEFAULT_METHOD = "lanes"  # what the planner uses; "contrastive" is the network's raw split
 EXIT_BAD_INPUT = 2  # as the headland command's usage errors
 AP_MIN_CONFIDENCE = 0.01  # detections kept for the precision-recall curve, as models.evaluate
 MATCH_PX = 4.0  # radius of the per-image missed / false counts
@@ -50,10 +55,26 @@ class ImageResult:
         return self.missed + self.false + (0.0 if np.isnan(err) else err)
 
 
-def score_mask(model: WaypointModel, item: LabelledMask, method: str) -> ImageResult:
+def score_mask(model: WaypointModel, item: LabelledMask, method: str = DEFAULT_METHOD) -> ImageResult:
     started = time.perf_counter()
     found = model.detect(item.mask, method, min_confidence=AP_MIN_CONFIDENCE)
-    ms = (time.perf_counter() - started) * 1000
+    return score_found(model, item, found, (time.perf_counter() - started) * 1000)
+
+
+def score_methods(model: WaypointModel, item: LabelledMask, methods: list[str]) -> dict[str, ImageResult]:
+    """``score_mask`` for each of ``methods``, the network run once (ms: its pass plus the split)."""
+    started = time.perf_counter()
+    outputs = model.forward(item.mask)
+    forward_ms = (time.perf_counter() - started) * 1000
+    out = {}
+    for method in methods:
+        started = time.perf_counter()
+        found = model.waypoints(outputs, item.mask, method, min_confidence=AP_MIN_CONFIDENCE)
+        out[method] = score_found(model, item, found, forward_ms + (time.perf_counter() - started) * 1000)
+    return out
+
+
+def score_found(model: WaypointModel, item: LabelledMask, found, ms: float) -> ImageResult:
     image = ImageEval(item.waypoints, item.labels, found.xy, found.confidence, found.label)
     strong = found.confidence >= model.info.t_p
     hits = match_predictions(item.waypoints, found.xy[strong], MATCH_PX)
@@ -64,7 +85,7 @@ def score_mask(model: WaypointModel, item: LabelledMask, method: str) -> ImageRe
 
 
 def evaluate_folder(
-    model: WaypointModel, folder: Path, method: str, progress: bool = True
+    model: WaypointModel, folder: Path, method: str = DEFAULT_METHOD, progress: bool = True
 ) -> list[ImageResult]:
     """Every labelled mask of ``folder`` through ``model`` with the headland split ``method``."""
     total = len(list(Path(folder).glob("*.png")))
@@ -133,6 +154,7 @@ def run_evaluate(args) -> int:
 
 def _evaluate(args) -> int:
     data = Path(args.data)
+    args.method = getattr(args, "method", None) or DEFAULT_METHOD
     if args.method not in METHODS:
         raise BadInput(f"unknown method {args.method!r} (choose {', '.join(METHODS)})")
     try:
