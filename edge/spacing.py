@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -15,18 +18,42 @@ def row_spacing_px(mask: np.ndarray) -> float:
     Parallel rows are a periodic pattern: the 2-D Fourier transform of the mask peaks at the
     frequency whose period is the row spacing, whatever the rows' heading. Curved rows spread the
     peak but keep it at the local spacing. NaN when the mask shows no periodic pattern.
+
+    A plan measures the same rows twice (the working resolution, then the network's scale): the
+    last answer is kept, keyed by the pixels' digest, and given again for the same pixels.
     """
-    rows = np.asarray(mask, np.float32)
-    if rows.sum() == 0:
-        return float("nan")
-    h, w = rows.shape
-    # A window keeps the field's outline from ringing over the whole spectrum.
+    pixels = np.ascontiguousarray(mask)
+    digest = hashlib.blake2b(pixels.view(np.uint8), digest_size=16).digest()
+    key = (pixels.dtype.str, pixels.shape, digest)
+    if key not in _LAST:
+        _LAST.clear()
+        _LAST[key] = _row_spacing_px(np.asarray(pixels, np.float32))
+    return _LAST[key]
+
+
+_LAST: dict = {}
+
+
+@lru_cache(maxsize=4)
+def _window_and_band(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The spectrum's window, frequency grid and the band of row periods, for an h x w mask."""
     window = np.outer(np.hanning(h), np.hanning(w)).astype(np.float32)
-    spectrum = np.abs(np.fft.rfft2((rows - rows.mean()) * window))
     fy = np.fft.fftfreq(h)[:, None]
     fx = np.fft.rfftfreq(w)[None, :]
     freq = np.hypot(fy, fx)
     band = (freq > 1 / MAX_PERIOD_PX) & (freq < 1 / MIN_PERIOD_PX)
+    for array in (window, freq, band):
+        array.flags.writeable = False
+    return window, freq, band
+
+
+def _row_spacing_px(rows: np.ndarray) -> float:
+    if rows.sum() == 0:
+        return float("nan")
+    h, w = rows.shape
+    # A window keeps the field's outline from ringing over the whole spectrum.
+    window, freq, band = _window_and_band(h, w)
+    spectrum = np.abs(np.fft.rfft2((rows - rows.mean()) * window))
     if not band.any():
         return float("nan")
     spectrum = np.where(band, spectrum, 0)
