@@ -25,6 +25,7 @@ import torch
 
 from headland.edge.grid import CELL
 from headland.edge.inference import FORMAT_VERSION, INPUT_NAME, OUTPUT_NAMES, ModelInfo, session_options
+from headland.export.graph import channel_mean_as_conv
 from headland.export.parity import ParityCheck, ParityReport, compare
 from headland.export.wrapper import WaypointNetOnnx
 from headland.models.evaluate import CLUSTER_MIN_CONFIDENCE, SUPPRESSION_PX
@@ -157,11 +158,15 @@ def export_onnx(
     slow = SLOW_OPS & {node.op_type for node in proto.graph.node}
     if exp_mish and slow:
         raise CheckFailed(f"the exp-form Mish did not reach the graph: it still holds {sorted(slow)}")
+    rewrites = "none"
+    if not exp_mish and channel_mean_as_conv(proto):  # the OpenVINO form (export.graph says why)
+        rewrites = "CBAM channel mean as a 1x1 convolution of weight 1/C"
     extras = {
         "opset": str(OPSET),
         "exporter": f"torch {torch.__version__}, onnx {onnx.__version__}",
         "input": f"{INPUT_NAME}: float32 (1, 1, H, W), 1 = crop row; H, W multiples of {INPUT_MULTIPLE}",
         "mish": MISH_FORMS[exp_mish],
+        "graph_rewrites": rewrites,
     }
     onnx.helper.set_model_props(proto, {**meta.to_metadata(), **extras})
     try:

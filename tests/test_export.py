@@ -131,3 +131,26 @@ def test_wrapper_keeps_the_checkpoint_outputs(tmp_path):
         for a, b in zip(fast(x), plain(x), strict=True):
             assert a.shape[2:] == (8, 12)
             torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
+
+
+def test_mish_op_export_takes_the_channel_mean_as_a_convolution(exported, tmp_path):
+    """The OpenVINO form: CBAM's per-pixel channel mean is a 1x1 Conv (weight 1/C), the pooled mean
+    of the channel gate stays a ReduceMean; the default export keeps every ReduceMean."""
+    checkpoint, default, _ = exported
+    out = tmp_path / "mish-op.onnx"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([str(checkpoint), "--out", str(out), "--mish-op", "--check-data", str(DATA)]) == 0
+    model = onnx.load(str(out))
+    means = [n for n in model.graph.node if n.op_type == "ReduceMean"]
+    weights = {i.name: onnx.numpy_helper.to_array(i) for i in model.graph.initializer}
+    mean_convs = [
+        n for n in model.graph.node if n.op_type == "Conv" and n.input[1].endswith("_channel_mean_weight")
+    ]
+    assert len(mean_convs) == 3 and len(means) == 3  # one of each per residual module
+    for node in mean_convs:
+        assert weights[node.input[1]].shape == (1, 16, 1, 1) and np.all(weights[node.input[1]] == 1 / 16)
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert meta["graph_rewrites"].startswith("CBAM channel mean")
+    default_model = onnx.load(str(default))
+    assert sum(n.op_type == "ReduceMean" for n in default_model.graph.node) == 6
+    assert {p.key: p.value for p in default_model.metadata_props}["graph_rewrites"] == "none"
