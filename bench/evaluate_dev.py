@@ -3,11 +3,12 @@
     python bench/evaluate_dev.py [--model models/clusterway.onnx] [--methods lanes contrastive kmeans dbscan]
                                  [--sets real-curved-dev real-straight-dev]
 
-Table 1: AP_r of the waypoint estimates (confidence floor 0.01, t_sup 8 px): the same for every
-method, which only splits them. Table 2: adjusted accuracy and clustering error at t_p 0.4 for
-each headland split: ``lanes`` (the default of ``headland evaluate``, what the planner uses: the
-network's split made consistent with the lanes of the mask), ``contrastive`` (the network's raw
-split) and the paper's baselines. The network runs once per mask for all methods.
+AP_r of the waypoint estimates (confidence floor 0.01, t_sup 8 px), adjusted accuracy and
+clustering error at t_p 0.4, per method: ``lanes`` (the default of ``headland evaluate``: the
+network's split made consistent with the lanes of the mask, as the planner uses it, and the
+strongest waypoint at each lane end moved onto the lane's mouth, ``edge.lane_split``),
+``contrastive`` (the network alone) and the paper's baselines (which split the network's
+waypoints, so their AP is the network's). The network runs once per mask for all methods.
 One run of one model, so every "± std" is 0: the paper's figures are mean ± std of three runs.
 """
 

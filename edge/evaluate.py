@@ -22,11 +22,14 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from headland.edge.inference import METHODS, WaypointModel
+from headland.edge.inference import METHODS, GridOutputs, WaypointModel, Waypoints
 from headland.edge.labelled import LabelledMask, iter_folder, read_waypoints
+from headland.edge.lane_split import METHOD as LANES
+from headland.edge.lane_split import refine_on_lanes
 from headland.edge.metrics import ImageEval, evaluate, format_table, match_predictions
 
-DEFAULT_METHOD = "lanes"  # what the planner uses; "contrastive" is the network's raw split
+# The split the planner uses, waypoint positions from the mask's lanes; "contrastive": the network's own.
+DEFAULT_METHOD = LANES
 EXIT_BAD_INPUT = 2  # as the headland command's usage errors
 AP_MIN_CONFIDENCE = 0.01  # detections kept for the precision-recall curve, as models.evaluate
 MATCH_PX = 4.0  # radius of the per-image missed / false counts
@@ -57,7 +60,7 @@ class ImageResult:
 
 def score_mask(model: WaypointModel, item: LabelledMask, method: str = DEFAULT_METHOD) -> ImageResult:
     started = time.perf_counter()
-    found = model.detect(item.mask, method, min_confidence=AP_MIN_CONFIDENCE)
+    found = _detect(model, item.mask, method)
     return score_found(model, item, found, (time.perf_counter() - started) * 1000)
 
 
@@ -69,9 +72,23 @@ def score_methods(model: WaypointModel, item: LabelledMask, methods: list[str]) 
     out = {}
     for method in methods:
         started = time.perf_counter()
-        found = model.waypoints(outputs, item.mask, method, min_confidence=AP_MIN_CONFIDENCE)
+        found = _detect(model, item.mask, method, outputs)
         out[method] = score_found(model, item, found, forward_ms + (time.perf_counter() - started) * 1000)
     return out
+
+
+def _detect(
+    model: WaypointModel, mask: np.ndarray, method: str, outputs: GridOutputs | None = None
+) -> Waypoints:
+    """Waypoints down to the AP floor, split by ``method`` (the network run unless ``outputs`` are
+    given); ``lanes`` also moves the waypoints at lane ends onto the mouths the mask shows
+    (``edge.lane_split``)."""
+    split = "contrastive" if method == LANES else method
+    if outputs is None:
+        found = model.detect(mask, split, min_confidence=AP_MIN_CONFIDENCE)
+    else:
+        found = model.waypoints(outputs, mask, split, min_confidence=AP_MIN_CONFIDENCE)
+    return refine_on_lanes(found, mask) if method == LANES else found
 
 
 def score_found(model: WaypointModel, item: LabelledMask, found, ms: float) -> ImageResult:

@@ -10,6 +10,8 @@ from headland.edge.inference import METHODS, WaypointModel
 from headland.edge.labelled import iter_folder
 from headland.edge.metrics import clustering_scores, evaluate
 from headland.mission.headland_split import lane_split, split_by_lanes
+from headland.mission.lane_mouths import refine_positions
+from headland.mission.lanes import find_lanes
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -85,7 +87,7 @@ def test_a_third_of_the_labels_flipped_on_real_fields_are_put_right(folder):
 
 
 @needs_data
-def test_lanes_is_the_default_and_beats_the_raw_split_on_real_curved_fields():
+def test_lanes_is_the_default_and_beats_the_network_alone_on_real_curved_fields():
     assert DEFAULT_METHOD == "lanes" and "lanes" in METHODS and "contrastive" in METHODS
     model = WaypointModel(MODEL, threads=1)
     folder = DATA / "real-curved-dev"
@@ -101,11 +103,34 @@ def test_lanes_is_the_default_and_beats_the_raw_split_on_real_curved_fields():
     assert scores["lanes"]["adj_acc"] >= 0.95 and scores["lanes"]["clust_err"] <= 1.0, scores
     assert scores["lanes"]["adj_acc"] > scores["contrastive"]["adj_acc"], scores
     assert all(a <= b + 1 for a, b in zip(lanes_err, raw_err, strict=True))
-    # the split does not move a waypoint: AP is the same
-    assert scores["lanes"]["AP_4"] == scores["contrastive"]["AP_4"]
+    # the waypoints at lane ends moved onto the mouths the mask shows: closer to the labels
+    assert scores["lanes"]["AP_2"] >= scores["contrastive"]["AP_2"] + 0.1, scores
+    assert scores["lanes"]["AP_4"] > scores["contrastive"]["AP_4"], scores
+    assert scores["lanes"]["AP_8"] >= scores["contrastive"]["AP_8"], scores
 
 
 def test_clustering_scores_see_a_lane_consistent_split_as_perfect():
     mask, xy, truth = _two_blocks()
     adj, err = clustering_scores(xy, truth, xy, split_by_lanes(mask, xy, truth))
     assert adj == 1.0 and err == 0
+
+
+def test_the_strongest_waypoint_at_a_lane_end_moves_onto_its_mouth():
+    """Lane ends of the two blocks (the middle between two rows at their ends), the network's
+    guesses off by 3 px across and 2 px along: across the lane the mask puts them right, along
+    it they move halfway to the lane's end."""
+    mask, xy, truth = _two_blocks()
+    pairing = find_lanes(mask, xy, truth)
+    outward = np.where(truth[:, None] == 0, [0.0, -1.0], [0.0, 1.0])  # top ends open up
+    guess = xy + [3.0, 0.0] + 2.0 * outward
+    weak = xy[:1] + [2.0, 2.0]  # a weaker detection at the first lane end
+    moved = refine_positions(pairing, np.vstack([guess, weak]), np.r_[np.full(len(xy), 0.9), 0.2])
+    np.testing.assert_allclose(moved[-1], weak[0])  # a lane end has one waypoint: the strongest
+    moved = moved[:-1]
+    across = np.abs(moved[:, 0] - xy[:, 0])
+    assert across.max() < 0.5, across
+    along = np.abs(moved[:, 1] - xy[:, 1])
+    assert along.max() < 1.6 and along.mean() < np.abs(guess[:, 1] - xy[:, 1]).mean() - 0.5, along
+    # off every lane end: as given
+    far = np.array([[150.0, 200.0]])
+    np.testing.assert_array_equal(refine_positions(pairing, far, np.ones(1)), far)
