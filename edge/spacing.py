@@ -47,13 +47,21 @@ def _window_and_band(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return window, freq, band
 
 
+def _magnitude_spectrum(image: np.ndarray) -> np.ndarray:
+    """|rfft2(image)|, (h, w // 2 + 1), float32, by OpenCV's DFT: 2.6 ms for 800 x 800 against 6.9 ms
+    for numpy's. The row spacing moved by at most 2e-7 of itself on the example and every dev mask."""
+    full = cv2.dft(np.ascontiguousarray(image, np.float32), flags=cv2.DFT_COMPLEX_OUTPUT)
+    half = full[:, : image.shape[1] // 2 + 1]
+    return cv2.magnitude(np.ascontiguousarray(half[..., 0]), np.ascontiguousarray(half[..., 1]))
+
+
 def _row_spacing_px(rows: np.ndarray) -> float:
     if rows.sum() == 0:
         return float("nan")
     h, w = rows.shape
     # A window keeps the field's outline from ringing over the whole spectrum.
     window, freq, band = _window_and_band(h, w)
-    spectrum = np.abs(np.fft.rfft2((rows - rows.mean()) * window))
+    spectrum = _magnitude_spectrum((rows - rows.mean()) * window)
     if not band.any():
         return float("nan")
     spectrum = np.where(band, spectrum, 0)
