@@ -1,7 +1,7 @@
 """Inference cost of the waypoint network on this machine: ours (onnxruntime, OpenVINO) against TF, torch.
 
     .venv/bin/python bench/infer.py [--checkpoint PATH] [--repeats 20] [--large-repeats 5]
-        [--tf-python /tmp/tfvenv/bin/python] [--head-to-head-only]
+        [--tf-python /tmp/tfvenv/bin/python] [--head-to-head-only] [--rounds 3]
 
 First the head-to-head on one real 800x800 dev mask, at 1 and 2 threads: the edge's
 ``WaypointModel`` on onnxruntime (exp-form Mish) and, when ``openvino`` is installed, on OpenVINO
@@ -142,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--large-repeats", type=int, default=5, help="timed runs per figure at 1600, 3200 px")
     parser.add_argument("--tf-python", type=Path, default=None, help="a Python with tensorflow: the TF side")
     parser.add_argument("--head-to-head-only", action="store_true", help="stop after the head-to-head")
+    parser.add_argument("--rounds", type=int, default=3, help="alternated rounds of the head-to-head")
     parser.add_argument("--edge-child", nargs=2, metavar=("MODEL", "MASK"), help=argparse.SUPPRESS)
     parser.add_argument("--engine-child", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -157,7 +158,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"checkpoint {checkpoint}; {os.cpu_count()} cores, load average at start {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory(prefix="bench-infer-") as work:
         bench(
-            checkpoint, Path(work), args.repeats, args.large_repeats, args.tf_python, args.head_to_head_only
+            checkpoint,
+            Path(work),
+            args.repeats,
+            args.large_repeats,
+            args.tf_python,
+            args.head_to_head_only,
+            args.rounds,
         )
     print(
         f"load average at end {os.getloadavg()[0]:.2f} (other work on the machine slows every figure alike)"
@@ -188,17 +195,27 @@ def tf_forward_ms(tf_python: Path, threads: int, mask_path: Path, repeats: int) 
 
 
 def engine_child(engine: str, model_path: str, mask_path: str, threads: str, repeats: str) -> None:
-    """One engine in a process of its own: medians of forward and detect (forward + decode + split)."""
+    """One engine in a process of its own: forward, detect (forward + decode + split) and decode +
+    split alone, each as the median and least wall time and the median process CPU time, ms."""
     mask = np.load(mask_path)
     edge = WaypointModel(model_path, threads=int(threads), engine=engine)
     edge.detect(mask), edge.detect(mask)  # warm-up
-    times: dict[str, list[float]] = {"forward": [], "detect": []}
+    outputs = edge.forward(mask)
+    runs = {"forward": edge.forward, "detect": edge.detect, "post": lambda m: edge.waypoints(outputs, m)}
+    wall: dict[str, list[float]] = {what: [] for what in runs}
+    cpu: dict[str, list[float]] = {what: [] for what in runs}
     for _ in range(int(repeats)):
-        for what, run in (("forward", edge.forward), ("detect", edge.detect)):
-            started = time.perf_counter()
+        for what, run in runs.items():
+            started, started_cpu = time.perf_counter(), time.process_time()
             run(mask)
-            times[what].append((time.perf_counter() - started) * 1000)
-    print(json.dumps({what: statistics.median(t) for what, t in times.items()}))
+            cpu[what].append((time.process_time() - started_cpu) * 1000)
+            wall[what].append((time.perf_counter() - started) * 1000)
+    figures = {}
+    for what in runs:
+        figures[what] = statistics.median(wall[what])
+        figures[f"{what}_min"] = min(wall[what])
+        figures[f"{what}_cpu"] = statistics.median(cpu[what])
+    print(json.dumps(figures))
 
 
 def engine_ms(engine: str, model_path: Path, mask_path: Path, threads: int, repeats: int) -> dict:
@@ -210,12 +227,19 @@ def engine_ms(engine: str, model_path: Path, mask_path: Path, threads: int, repe
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+# The three ways each figure is read: on a machine shared with other work the median wall time
+# carries their load, the least wall time is the run they disturbed least, and the process CPU
+# time leaves out the time the process waited for a core (at 1 thread the closest to the work).
+MEASURES = {"median": "", "least": "_min", "cpu": "_cpu"}
+
+
 def head_to_head(
     models: dict[str, Path], work: Path, repeats: int, tf_python: Path | None, rounds: int = 3
 ) -> None:
     """Ours against the TF build on one real 800x800 mask at 1 and 2 threads: each engine in a
     process of its own (two runtimes' thread pools in one process slow each other), the processes
-    alternated for ``rounds`` rounds; each figure is the median of the rounds' medians."""
+    alternated for ``rounds`` rounds; each figure is the median of the rounds' figures. TF's forward
+    + decode + split adds our own decode + split (onnxruntime's child, timed alone) to TF's forward."""
     from headland.edge.labelled import read_mask_png
 
     dev = sorted(Path("../shared/data/real-curved-dev").glob("*.png"))
@@ -233,7 +257,9 @@ def head_to_head(
         print("  (openvino not installed: the OpenVINO engine is skipped; pip install openvino)")
     if tf_python is None:
         print("  (TF side skipped: no --tf-python given, a Python with tensorflow)")
-    print(f"{'threads':>7} {'engine':<22} {'forward ms':>10} {'fwd+decode+split ms':>19} {'vs TF':>6}")
+    print("  ms as median wall / least wall / median CPU time of the runs; 'vs TF' on each of the three")
+    header = f"{'threads':>7} {'engine':<22} {'forward ms':>20} {'fwd+decode+split ms':>20} {'vs TF':>16}"
+    print(header)
     for threads in THREADS:
         runs: dict[str, list[dict]] = {name: [] for name in engines}
         tf_runs: list[dict] = []
@@ -246,23 +272,33 @@ def head_to_head(
                     tf_python, tf_runs = None, []
             for name, (path, engine) in engines.items():
                 runs[name].append(engine_ms(engine, path, mask_path, threads, repeats))
-        medians = {
-            name: {what: statistics.median(r[what] for r in rs) for what in ("forward", "detect")}
-            for name, rs in runs.items()
-        }
-        ours = medians["onnxruntime exp-Mish"]
+        medians = {name: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for name, rs in runs.items()}
+        post = medians["onnxruntime exp-Mish"]
         tf_detect = None
         if tf_runs:
-            tf_forward = statistics.median(run["ms"] for run in tf_runs)
-            tf_detect = tf_forward + ours["detect"] - ours["forward"]  # + our decode and split
+            tf_keys = {"": "ms", "_min": "min_ms", "_cpu": "cpu_ms"}
+            tf_forward = {m: statistics.median(run[tf_keys[m]] for run in tf_runs) for m in MEASURES.values()}
+            tf_detect = {m: tf_forward[m] + post[f"post{m}"] for m in MEASURES.values()}
             label = f"TF {tf_runs[0]['tensorflow']} Keras"
             each = ", ".join(f"{run['ms']:.1f}" for run in tf_runs)
-            note = f"(forward per round: {each} ms; {tf_runs[0]['parameters']:,} parameters)"
-            print(f"{threads:>7} {label:<22} {tf_forward:>10.1f} {tf_detect:>19.1f} {1:>6.2f}   {note}")
+            note = f"(median forward per round: {each} ms; {tf_runs[0]['parameters']:,} parameters)"
+            figures = f"{_three(tf_forward):>20} {_three(tf_detect):>20} {'1 / 1 / 1':>16}"
+            print(f"{threads:>7} {label:<22} {figures}   {note}")
         for name, m in medians.items():
-            ratio = f"{m['detect'] / tf_detect:>6.2f}" if tf_detect else f"{'-':>6}"
-            each = "per round: " + ", ".join(f"{r['detect']:.1f}" for r in runs[name])
-            print(f"{threads:>7} {name:<22} {m['forward']:>10.1f} {m['detect']:>19.1f} {ratio}   ({each})")
+            forward = {k: m[f"forward{k}"] for k in MEASURES.values()}
+            detect = {k: m[f"detect{k}"] for k in MEASURES.values()}
+            ratio = (
+                " / ".join(f"{detect[k] / tf_detect[k]:.2f}" for k in MEASURES.values()) if tf_detect else "-"
+            )
+            each = "median detect per round: " + ", ".join(f"{r['detect']:.1f}" for r in runs[name])
+            figures = f"{_three(forward):>20} {_three(detect):>20} {ratio:>16}"
+            print(f"{threads:>7} {name:<22} {figures}   ({each})")
+        alone = _three({k: post[f"post{k}"] for k in MEASURES.values()})
+        print(f"{'':>7} decode + split alone (onnxruntime child): {alone} ms")
+
+
+def _three(figures: dict[str, float]) -> str:
+    return " / ".join(f"{figures[k]:.1f}" for k in MEASURES.values())
 
 
 def bench(
@@ -272,6 +308,7 @@ def bench(
     repeats_large: int,
     tf_python: Path | None = None,
     head_to_head_only: bool = False,
+    rounds: int = 3,
 ) -> None:
     import torch
 
@@ -284,7 +321,7 @@ def bench(
         "ort exp-Mish": export_onnx(checkpoint, work / "exp.onnx", check=quick).path,
         "ort Softplus-Mish": export_onnx(checkpoint, work / "plain.onnx", exp_mish=False, check=quick).path,
     }
-    head_to_head(models, work, repeats_800, tf_python)
+    head_to_head(models, work, repeats_800, tf_python, rounds)
     if head_to_head_only:
         return
     net, _ = load_weights(checkpoint)

@@ -6,7 +6,8 @@ Standalone on purpose (numpy and tensorflow only, no headland import): it runs i
 environment that has TensorFlow, which the project does not install. The layer stack is the one of
 ``../shared/reference/model.md`` (72,818 parameters, checked), in NHWC as Keras builds it, with
 random weights (speed only); the forward pass runs under ``tf.function`` with the threads pinned.
-Prints one JSON line: ms per forward pass (median), the parameter count and the TF version.
+Prints one JSON line: ms per forward pass (median and least wall time, median process CPU time),
+the parameter count and the TF version.
 """
 
 from __future__ import annotations
@@ -78,13 +79,15 @@ def main() -> None:
     forward = tf.function(lambda t: model(t, training=False))
     for _ in range(3):
         [o.numpy() for o in forward(x)]
-    times = []
+    times, cpu = [], []
     for _ in range(args.repeats):
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.process_time()
         [o.numpy() for o in forward(x)]
+        cpu.append((time.process_time() - started_cpu) * 1000)
         times.append((time.perf_counter() - started) * 1000)
     print(json.dumps({
-        "ms": statistics.median(times), "parameters": int(model.count_params()),
+        "ms": statistics.median(times), "min_ms": min(times), "cpu_ms": statistics.median(cpu),
+        "parameters": int(model.count_params()),
         "expected_parameters": EXPECTED_PARAMETERS, "tensorflow": tf.__version__, "threads": args.threads,
     }))  # fmt: skip
 
