@@ -1,15 +1,22 @@
 """Time of each stage of `headland plan`, and the turn overhead of adjacent and skip lane orders.
 
-    python bench/plan.py [--model models/clusterway.onnx]
+    python bench/plan.py [--model models/clusterway.onnx] [--example-runs 1] [--example-only]
 
-The bundled example runs the whole job with the model (when given and present). The generated
-fields of 10, 50 and 200 rows (200 rows on a 3200 px canvas) use their ground-truth waypoints, so
-the figures are those of the geometry, not of the network. Rows 2.8 m apart; rover 1.0 m wide.
+The bundled example runs the whole job with the model (when given and present), each run in a
+process of its own as ``headland plan`` does (first-use costs of GDAL, PROJ and onnxruntime
+included; the model's loading is not a stage); with several runs, the median of each stage follows.
+The generated fields of 10, 50 and 200 rows (200 rows on a 3200 px canvas) use their ground-truth
+waypoints, so the figures are those of the geometry, not of the network. Rows 2.8 m apart; rover
+1.0 m wide.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -44,21 +51,47 @@ def print_stages(name: str, timings: dict) -> None:
     print(f"{name:28s} {cells} {total:9.1f}")
 
 
+def example_child(model: Path, out: Path) -> None:
+    """One plan of the bundled example in this (fresh) process: its stage times as one JSON line."""
+    from headland.edge.inference import WaypointModel
+
+    detect = model_detector(WaypointModel(model, threads=1))
+    result = plan_mask(ROOT / "examples" / "vineyard.tif", out, detect)
+    print(json.dumps(result.timings_s))
+
+
+def example_runs(model: Path, runs: int, tmp: Path) -> None:
+    per_run = []
+    for index in range(runs):
+        done = subprocess.run(
+            [sys.executable, __file__, "--example-child", str(model), str(tmp / f"example{index}")],
+            capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        per_run.append(json.loads(done.stdout.strip().splitlines()[-1]))
+        print_stages(f"example (model, 1 thread){' #' + str(index + 1) if runs > 1 else ''}", per_run[-1])
+    if runs > 1:
+        print_stages("example, median of runs", {s: statistics.median(r[s] for r in per_run) for s in STAGES})
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    parser.add_argument("--example-runs", type=int, default=1, help="plans of the example, one process each")
+    parser.add_argument("--example-only", action="store_true", help="stop after the example")
+    parser.add_argument("--example-child", nargs=2, type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.example_child:
+        example_child(*args.example_child)
+        return
 
     print("stage times, ms")
     print(f"{'field':28s} " + " ".join(f"{s[:8]:>8s}" for s in STAGES) + f" {'total':>9s}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if args.model.is_file():
-            from headland.edge.inference import WaypointModel
-
-            detect = model_detector(WaypointModel(args.model, threads=1))
-            result = plan_mask(ROOT / "examples" / "vineyard.tif", tmp / "example", detect)
-            print_stages("example (model, 1 thread)", result.timings_s)
+            example_runs(args.model, args.example_runs, tmp)
+        if args.example_only:
+            return
         for rows in (10, 50, 200):
             field = field_with_rows(rows)
             gsd = SPACING_M / field.spacing
