@@ -134,3 +134,14 @@ def test_the_strongest_waypoint_at_a_lane_end_moves_onto_its_mouth():
     # off every lane end: as given
     far = np.array([[150.0, 200.0]])
     np.testing.assert_array_equal(refine_positions(pairing, far, np.ones(1)), far)
+
+
+def test_headland_evaluate_defaults_to_lanes_and_keeps_the_raw_split():
+    from headland.edge.cli import build_parser
+
+    args = build_parser().parse_args(["evaluate", "--model", "m.onnx", "--data", "d"])
+    assert args.method == "lanes" == DEFAULT_METHOD
+    raw = build_parser().parse_args(
+        ["evaluate", "--model", "m.onnx", "--data", "d", "--method", "contrastive"]
+    )
+    assert raw.method == "contrastive" and "contrastive" in METHODS
