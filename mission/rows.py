@@ -16,12 +16,13 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import polyline_length, resample, smooth
+from headland.mission.lane_path import polyline_length, resample, row_beside, smooth
 
 STEP_PX = 2.0  # spacing of the centreline vertices
 MIN_PIECE_PX = 4.0  # skeleton branches shorter than this are spurs of a blobby row end
 TANGENT_PX = 10.0  # how far back from a piece end its direction is measured
-MAX_GAP_SPACINGS = 2.5  # longest gap along a row that is still the same row
+MAX_GAP_SPACINGS = 4.0  # longest gap along a row that is still the same row
+MAX_FLANKED_GAP_SPACINGS = 8.0  # ... and where rows run on beside the gap on both sides
 MAX_OFFSET_SPACINGS = 0.3  # how far across the row direction the far side of a gap may lie
 JUNCTION_PX = 4.0  # gaps this short are junctions split apart: only the directions must agree
 
@@ -105,13 +106,14 @@ class RowPieces:
 
     chains: list[np.ndarray]  # ordered (N, 2) x, y pixel chains
     width_px: float  # mean row width: row pixels per skeleton pixel
+    mask: np.ndarray  # the rows they were found in (bool)
 
 
 def row_pieces(mask: np.ndarray) -> RowPieces:
     """The row pieces of ``mask`` (bool, True = crop row)."""
     mask = np.asarray(mask, bool)
     chains = _pieces(mask)
-    return RowPieces(chains, float(np.count_nonzero(mask)) / max(sum(len(c) for c in chains), 1))
+    return RowPieces(chains, float(np.count_nonzero(mask)) / max(sum(len(c) for c in chains), 1), mask)
 
 
 def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
@@ -119,7 +121,7 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
 
     ``spacing_px`` (the distance between neighbouring rows) sets how long a gap along a row may be
     and how far across the row its far side may lie."""
-    chains = _bridge(pieces.chains, spacing_px)
+    chains = _bridge(pieces.chains, spacing_px, pieces.mask)
     half = pieces.width_px / 2
     rows = [Row(_resample(_lengthened(np.concatenate(chain), half), STEP_PX)) for chain in chains]
     return sorted((r for r in rows if len(r.points_px) >= 2), key=lambda r: -r.length_px)
@@ -187,8 +189,12 @@ def _end_pose(chain: np.ndarray, at_start: bool) -> tuple[np.ndarray, np.ndarray
     return pts[0], out / max(float(np.linalg.norm(out)), 1e-9)
 
 
-def _bridge(pieces: list[np.ndarray], spacing_px: float) -> list[list[np.ndarray]]:
-    """Join pieces end to end where one continues the other; chains of oriented pieces."""
+def _bridge(pieces: list[np.ndarray], spacing_px: float, mask: np.ndarray) -> list[list[np.ndarray]]:
+    """Join pieces end to end where one continues the other; chains of oriented pieces.
+
+    A gap of up to MAX_GAP_SPACINGS is a few missing vines. A longer one is still a gap in the
+    row, not its end, where the neighbouring rows run on beside it on both sides: a bay of dead
+    vines inside the block, which the lanes on either side pass through."""
     ends = []  # (piece, at_start, point, outward)
     for i, piece in enumerate(pieces):
         for at_start in (True, False):
@@ -198,7 +204,7 @@ def _bridge(pieces: list[np.ndarray], spacing_px: float) -> list[list[np.ndarray
     xy = np.array([e[2] for e in ends])
     max_gap = MAX_GAP_SPACINGS * spacing_px
     links = []
-    for a, b in cKDTree(xy).query_pairs(max_gap):
+    for a, b in cKDTree(xy).query_pairs(MAX_FLANKED_GAP_SPACINGS * spacing_px):
         pa, _, ea, ta = ends[a]
         pb, _, eb, tb = ends[b]
         if pa == pb:
@@ -216,6 +222,7 @@ def _bridge(pieces: list[np.ndarray], spacing_px: float) -> list[list[np.ndarray
             ta @ g > np.cos(np.radians(30))
             and -(tb @ g) > np.cos(np.radians(30))
             and offset <= MAX_OFFSET_SPACINGS * spacing_px
+            and (d <= max_gap or _flanked(mask, ea, eb, spacing_px))
         ):
             links.append((d * (2 - facing), a, b))
     partner: dict[int, int] = {}
@@ -264,6 +271,22 @@ def _bridge(pieces: list[np.ndarray], spacing_px: float) -> list[list[np.ndarray
                 break
         chains.append(chain)
     return chains
+
+
+def _flanked(mask: np.ndarray, a: np.ndarray, b: np.ndarray, spacing_px: float) -> bool:
+    """Whether the two neighbouring rows (a row within 1.5 spacings) lie on both sides of the
+    straight gap from ``a`` to ``b``, all along it (every half spacing)."""
+    gap = b - a
+    length = float(np.linalg.norm(gap))
+    along = gap / length
+    across = np.array([-along[1], along[0]])
+    for t in np.arange(spacing_px / 2, length, spacing_px / 2):
+        p = a + t * along
+        if not (
+            row_beside(mask, p, across, 1.5 * spacing_px) and row_beside(mask, p, -across, 1.5 * spacing_px)
+        ):
+            return False
+    return True
 
 
 def _lengthened(chain: np.ndarray, by_px: float) -> np.ndarray:

@@ -151,6 +151,23 @@ def test_a_gap_in_a_row_opens_no_lane_into_the_next():
         assert x.max() - x.min() < 3 and lane.path_px[:, 1].min() < 35 and lane.path_px[:, 1].max() > 265
 
 
+def test_a_long_gap_between_rows_that_run_on_is_a_bay_of_dead_vines_not_two_blocks():
+    centres = [20, 40, 60, 80, 100, 120]
+    rows = _straight_rows(centres, gap=(60, 100, 200))  # 5 spacings of vines missing in one row
+    pairing = find_lanes(rows, np.zeros((0, 2)), np.zeros(0, int))
+    assert len(pairing.lanes) == len(centres) - 1
+    assert all(lane.path_px[:, 1].min() < 35 and lane.path_px[:, 1].max() > 265 for lane in pairing.lanes)
+
+
+def test_a_track_across_every_row_splits_the_field_into_two_blocks():
+    centres = [20, 40, 60, 80, 100, 120]
+    rows = _straight_rows(centres)
+    rows[120:200] = False  # a 4-spacing track square to the rows: the rows do end there
+    pairing = find_lanes(rows, np.zeros((0, 2)), np.zeros(0, int))
+    assert len(pairing.lanes) == 2 * (len(centres) - 1)
+    assert all(lane.path_px[:, 1].max() < 125 or lane.path_px[:, 1].min() > 195 for lane in pairing.lanes)
+
+
 @pytest.mark.parametrize("kind", ["straight", "curved"])
 def test_every_lane_of_generated_fields_is_found_none_invented(kind):
     for index in range(8):  # ragged headlands included: lanes that end deep inside the field
