@@ -22,6 +22,7 @@ RAY_STEP_PX = 0.5  # step of the rays that measure a row's reach from its centre
 EDGE_PRECISION_PX = RAY_STEP_PX / 2  # a row edge is known to within half a ray step
 REACH_ROW_WIDTHS = 1.5  # how far out from the centreline a row's edge is looked for, in row widths
 RASTER_ERROR_PX = 2.0  # distances to the drawn outline are this close to the exact ones
+CENTRED_PX = 0.5  # a point moved less than this is in the middle: the nearest edge points stay
 
 
 class RowOutline:
@@ -115,17 +116,27 @@ class RowOutline:
         path = np.asarray(path_px, float).copy()
         moving = np.arange(len(path))
         for _ in range(3):  # each pass only for the points the last one still moved
-            here = path[moving]
-            (da, at_a), (db, at_b) = self._nearest_edge(here, rows[0]), self._nearest_edge(here, rows[1])
-            toward_a, toward_b = _unit(at_a - here), _unit(at_b - here)
-            between = np.sum(toward_a * toward_b, 1) < -0.7
+            da, db, toward_a, between = self._across(path[moving], rows)
             shift = np.clip((da - db) / 2, -max_shift_px, max_shift_px)
             ok = between & np.isfinite(shift) & (da > 0) & (db > 0)  # where the rows touch, no middle
             path[moving[ok]] += shift[ok, None] * toward_a[ok]
-            moving = moving[ok & (np.abs(shift) > 0.01)]
+            moving = moving[ok & (np.abs(shift) > CENTRED_PX)]
             if not len(moving):
                 break
         return path
+
+    def free_width(self, points_px: np.ndarray, rows: tuple[int, int]) -> np.ndarray:
+        """Width (px) of the free strip between ``rows`` across each point; inf where the point
+        does not lie between them (past a row end, out in the headland)."""
+        da, db, _, between = self._across(np.asarray(points_px, float).reshape(-1, 2), rows)
+        return np.where(between, da + db, np.inf)
+
+    def _across(self, points: np.ndarray, rows: tuple[int, int]):
+        """Distances to the two rows' edges, the way to the first, and whether the point lies
+        between them (the two nearest edge points on opposite sides of it)."""
+        (da, at_a), (db, at_b) = self._nearest_edge(points, rows[0]), self._nearest_edge(points, rows[1])
+        toward_a, toward_b = _unit(at_a - points), _unit(at_b - points)
+        return da, db, toward_a, np.sum(toward_a * toward_b, 1) < -0.7
 
     def kept_off(self, path_px: np.ndarray, distance_px: float) -> np.ndarray:
         """``path_px`` with each point that comes closer than ``distance_px`` to a row edge pushed

@@ -141,11 +141,20 @@ class _Field:
         """The path with fewest vertices within ``tolerance_px``, the tolerance tightened where
         cutting a curve would take the rover closer to a row than the path itself goes (or than
         half its width, where the path keeps further off)."""
-        least = self.outline.least_clearance(densify(points_px, CHECK_STEP_PX))
-        floor = min(least, self.half_width_px) - 0.01
+        # Every point of a Douglas-Peucker cut lies within the tolerance of the path it cuts, and
+        # every point of that path within half a check step of a point looked at: a path that
+        # keeps half a rover and both off the rows needs no look at the cut. (Whether a path
+        # comes closer than a distance needs an exact look only near that distance: far cheaper
+        # than its least clearance, which only a path closer than half a rover needs.)
+        points = densify(points_px, CHECK_STEP_PX)
+        if not self.outline.touches(points, self.half_width_px + tolerance_px + CHECK_STEP_PX / 2):
+            return simplify(points_px, tolerance_px)
+        floor = self.half_width_px - 0.01
+        if self.outline.touches(points, self.half_width_px):
+            floor = self.outline.least_clearance(points) - 0.01
         while True:
             out = simplify(points_px, tolerance_px)
-            if tolerance_px < 0.05 or self.outline.least_clearance(densify(out, CHECK_STEP_PX)) >= floor:
+            if tolerance_px < 0.05 or not self.outline.touches(densify(out, CHECK_STEP_PX), floor):
                 return out
             tolerance_px /= 2
 
@@ -244,8 +253,12 @@ def plan_route(
         way_in = np.concatenate([outline.centred(way_in[:-1], between, spacing_px / 4), way_in[-1:]])
         way_out = np.concatenate([outline.centred(way_out[:-1], between, spacing_px / 4), way_out[-1:]])
         # Past the rows' ends, off a row end's round cap by the rover's half width.
-        way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)])
-        way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)])
+        way_in = np.concatenate(
+            [way_in[:1], outline.kept_off(way_in[1:], half_width_px)]
+        )
+        way_out = np.concatenate(
+            [way_out[:1], outline.kept_off(way_out[1:], half_width_px)]
+        )
         lanes.append(
             (
                 index,
@@ -376,13 +389,20 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
     # (The planner itself keeps the full half width off the rows.)
     touching_px = grid.half_width_px - EDGE_PRECISION_PX
     narrow = {}
+    ways = {}
+    for leg in route.legs:
+        if leg.kind in ("entry", "exit"):
+            ways.setdefault(leg.lane, []).append(densify(leg.points_px, CHECK_STEP_PX))
     for lane in pairing.lanes:
-        # Between the two rows' edges, measured from points down the lane: d(a) + d(b) is the gap
-        # wherever the point lies across it.
-        middle = densify(lane.path_px, 1.0)
+        # Between the two rows' edges, measured from points down the lane and along the ways in
+        # and out as far as they still run between its rows (the mouth, between the row ends):
+        # d(a) + d(b) is the gap wherever the point lies across it.
+        middle = densify(lane.path_px, CHECK_STEP_PX)
         free = grid.outline.clearance(middle, row=lane.rows[0]) + grid.outline.clearance(
             middle, row=lane.rows[1]
         )
+        for way in ways.get(lane.index, []):
+            free = np.concatenate([free, grid.outline.free_width(way, lane.rows)])
         route.lane_width_m[lane.index] = round(float(free.min()) * route.m_per_px, 3)
         if free.min() < 2 * touching_px:
             narrow[lane.index] = route.lane_width_m[lane.index]

@@ -80,3 +80,7 @@ def test_lanes_opening_onto_a_notch_or_the_field_edge_are_reached_through_the_he
     assert score.driven == score.labelled and score.invented == 0
     assert score.over_row == 0, f"{name}: {score.over_row} leg(s) over a row"
     assert "turns_fit_headland" not in result.route.checks
+    # img145: the way into lane 4 passes 7 cm too close to a row end, between the ends of the
+    # lane's two rows, where they leave 0.88 m: the lane's mouth is narrower than the rover and
+    # rover_fits_lanes says so; that is no leg over a row.
+    assert result.route.checks["no_row_crossing"].passed, result.route.checks["no_row_crossing"].detail

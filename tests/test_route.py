@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from headland.edge.spacing import row_width_px
+from headland.mission.clearance import RowOutline
 from headland.mission.dubins import dubins_paths
 from headland.mission.lane_score import match_lanes, tolerance_px
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
@@ -201,6 +202,17 @@ def test_a_lane_narrower_than_the_rover_is_named_with_its_free_width():
         assert f"lane {lane} ({width_m:.2f} m free)" in check.detail
     fits = plan_route(mask, find_lanes(mask, xy, labels), m_per_px, RoverConfig(width_m=6 * m_per_px))
     assert fits.checks["rover_fits_lanes"].passed
+
+
+def test_the_free_width_between_two_rows_is_their_edges_gap_and_none_past_their_ends():
+    rows, xy, labels = _drawn_rows(spacing_px=14, width_px=4, count=3)
+    pairing = find_lanes(rows, xy, labels)
+    outline = RowOutline(pairing.rows, rows, pairing.row_width_px, pairing.spacing_px, pad_px=10)
+    lane = pairing.lanes[0]
+    middle = lane.path_px[len(lane.path_px) // 2]
+    beyond = lane.end_px + 20 * (lane.end_px - lane.start_px) / np.linalg.norm(lane.end_px - lane.start_px)
+    free = outline.free_width(np.array([middle, beyond]), lane.rows)
+    assert abs(free[0] - 10.0) <= 0.5 and np.isinf(free[1])
 
 
 def test_a_waypoint_in_the_open_headland_is_a_stray_one_at_a_lane_mouth_is_a_missed_lane():
