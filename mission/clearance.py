@@ -23,6 +23,7 @@ EDGE_PRECISION_PX = RAY_STEP_PX / 2  # a row edge is known to within half a ray 
 REACH_ROW_WIDTHS = 1.5  # how far out from the centreline a row's edge is looked for, in row widths
 RASTER_ERROR_PX = 2.0  # distances to the drawn outline are this close to the exact ones
 CENTRED_PX = 0.5  # a point moved less than this is in the middle: the nearest edge points stay
+CENTRED_RESIDUAL_PX = 0.1  # ... to within this (a second pass moves 99 % of points by < 0.07 px)
 
 
 class RowOutline:

@@ -16,7 +16,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 
-from headland.mission.clearance import EDGE_PRECISION_PX, RowOutline
+from headland.mission.clearance import CENTRED_RESIDUAL_PX, EDGE_PRECISION_PX, RowOutline
 from headland.mission.dubins import dubins_paths
 from headland.mission.headland_path import HeadlandGrid, headland_way
 from headland.mission.lane_path import (
@@ -404,7 +404,9 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
         for way in ways.get(lane.index, []):
             free = np.concatenate([free, grid.outline.free_width(way, lane.rows)])
         route.lane_width_m[lane.index] = round(float(free.min()) * route.m_per_px, 3)
-        if free.min() < 2 * touching_px:
+        # A lane path is in the middle to within CENTRED_RESIDUAL_PX: a lane just as wide as
+        # the rover needs that much more, or its own path is seen to touch.
+        if free.min() < 2 * (touching_px + CENTRED_RESIDUAL_PX):
             narrow[lane.index] = route.lane_width_m[lane.index]
     checks["rover_fits_lanes"] = Check(
         not narrow,

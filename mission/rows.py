@@ -25,6 +25,7 @@ MAX_GAP_SPACINGS = 4.0  # longest gap along a row that is still the same row
 MAX_FLANKED_GAP_SPACINGS = 8.0  # ... and where rows run on beside the gap on both sides
 MAX_OFFSET_SPACINGS = 0.3  # how far across the row direction the far side of a gap may lie
 JUNCTION_PX = 4.0  # gaps this short are junctions split apart: only the directions must agree
+DRAWN_ON_SPACINGS = 2.0  # a row end is drawn on at most this far where the drawn row goes on
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,11 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
     and how far across the row its far side may lie."""
     chains = _bridge(pieces.chains, spacing_px, pieces.mask)
     half = pieces.width_px / 2
-    rows = [Row(_resample(_lengthened(np.concatenate(chain), half), STEP_PX)) for chain in chains]
+    reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
+    rows = [
+        Row(_resample(_lengthened(np.concatenate(chain), pieces.mask, half, reach), STEP_PX))
+        for chain in chains
+    ]
     return sorted((r for r in rows if len(r.points_px) >= 2), key=lambda r: -r.length_px)
 
 
@@ -289,15 +294,23 @@ def _flanked(mask: np.ndarray, a: np.ndarray, b: np.ndarray, spacing_px: float) 
     return True
 
 
-def _lengthened(chain: np.ndarray, by_px: float) -> np.ndarray:
-    """The chain drawn on by ``by_px`` at both ends: thinning stops half a row width short of
-    the end of a drawn row."""
+def _lengthened(chain: np.ndarray, mask: np.ndarray, at_least_px: float, at_most_px: float) -> np.ndarray:
+    """The chain drawn on at both ends as far as the drawn row goes on straight ahead: thinning
+    stops half a row width short of the end of a row, and where the ends of neighbouring rows
+    run together in the drawing, at the junction, short of where the rows end."""
     if len(chain) < 2:
         return chain
+    h, w = mask.shape
     ends = []
     for at_start in (True, False):
         end, outward = _end_pose(chain, at_start)
-        ends.append(end + by_px * outward)
+        t = np.arange(0.5, at_most_px, 0.5)
+        xy = np.rint(end + t[:, None] * outward).astype(int)
+        on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
+        row = np.zeros(len(t), bool)
+        row[on] = mask[xy[on, 1], xy[on, 0]]
+        run = int(np.argmin(row)) if not row.all() else len(t)  # samples still on the row
+        ends.append(end + max(at_least_px, float(t[run - 1]) if run else 0.0) * outward)
     return np.concatenate([[ends[0]], chain, [ends[1]]])
 
 

@@ -84,3 +84,16 @@ def test_lanes_opening_onto_a_notch_or_the_field_edge_are_reached_through_the_he
     # lane's two rows, where they leave 0.88 m: the lane's mouth is narrower than the rover and
     # rover_fits_lanes says so; that is no leg over a row.
     assert result.route.checks["no_row_crossing"].passed, result.route.checks["no_row_crossing"].detail
+
+
+def test_lanes_run_to_where_the_rows_end_where_the_drawing_runs_the_row_ends_together():
+    """img99 (straight, rows 7.9 px apart): at the notch the drawn ends of neighbouring rows run
+    together; the rows' skeletons stop at the junction, 12-20 px short, and so did lanes 28-30."""
+    folder = DATA.parent / "real-straight-dev"
+    xy, labels = read_waypoints(folder)["img99"]
+    labelled = labelled_lanes(xy, labels)
+    pairing = find_lanes(read_mask_png(folder / "img99.png"), xy, labels)
+    ends = np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes])
+    matched = match_lanes(ends, labelled, tolerance_px(labelled))
+    hits = np.bincount(matched[matched >= 0], minlength=len(labelled))
+    assert hits[28:31].tolist() == [1, 1, 1]
