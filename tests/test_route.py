@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from headland.edge.spacing import row_width_px
+from headland.mission.clearance import RowOutline
 from headland.mission.dubins import dubins_paths
 from headland.mission.lane_score import match_lanes, tolerance_px
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
@@ -151,6 +152,23 @@ def test_a_gap_in_a_row_opens_no_lane_into_the_next():
         assert x.max() - x.min() < 3 and lane.path_px[:, 1].min() < 35 and lane.path_px[:, 1].max() > 265
 
 
+def test_a_long_gap_between_rows_that_run_on_is_a_bay_of_dead_vines_not_two_blocks():
+    centres = [20, 40, 60, 80, 100, 120]
+    rows = _straight_rows(centres, gap=(60, 100, 200))  # 5 spacings of vines missing in one row
+    pairing = find_lanes(rows, np.zeros((0, 2)), np.zeros(0, int))
+    assert len(pairing.lanes) == len(centres) - 1
+    assert all(lane.path_px[:, 1].min() < 35 and lane.path_px[:, 1].max() > 265 for lane in pairing.lanes)
+
+
+def test_a_track_across_every_row_splits_the_field_into_two_blocks():
+    centres = [20, 40, 60, 80, 100, 120]
+    rows = _straight_rows(centres)
+    rows[120:200] = False  # a 4-spacing track square to the rows: the rows do end there
+    pairing = find_lanes(rows, np.zeros((0, 2)), np.zeros(0, int))
+    assert len(pairing.lanes) == 2 * (len(centres) - 1)
+    assert all(lane.path_px[:, 1].max() < 125 or lane.path_px[:, 1].min() > 195 for lane in pairing.lanes)
+
+
 @pytest.mark.parametrize("kind", ["straight", "curved"])
 def test_every_lane_of_generated_fields_is_found_none_invented(kind):
     for index in range(8):  # ragged headlands included: lanes that end deep inside the field
@@ -184,6 +202,17 @@ def test_a_lane_narrower_than_the_rover_is_named_with_its_free_width():
         assert f"lane {lane} ({width_m:.2f} m free)" in check.detail
     fits = plan_route(mask, find_lanes(mask, xy, labels), m_per_px, RoverConfig(width_m=6 * m_per_px))
     assert fits.checks["rover_fits_lanes"].passed
+
+
+def test_the_free_width_between_two_rows_is_their_edges_gap_and_none_past_their_ends():
+    rows, xy, labels = _drawn_rows(spacing_px=14, width_px=4, count=3)
+    pairing = find_lanes(rows, xy, labels)
+    outline = RowOutline(pairing.rows, rows, pairing.row_width_px, pairing.spacing_px, pad_px=10)
+    lane = pairing.lanes[0]
+    middle = lane.path_px[len(lane.path_px) // 2]
+    beyond = lane.end_px + 20 * (lane.end_px - lane.start_px) / np.linalg.norm(lane.end_px - lane.start_px)
+    free = outline.free_width(np.array([middle, beyond]), lane.rows)
+    assert abs(free[0] - 10.0) <= 0.5 and np.isinf(free[1])
 
 
 def test_a_waypoint_in_the_open_headland_is_a_stray_one_at_a_lane_mouth_is_a_missed_lane():
