@@ -21,7 +21,7 @@ from headland.mission.lane_path import polyline_length, resample, row_beside, sm
 STEP_PX = 2.0  # spacing of the centreline vertices
 MIN_PIECE_PX = 4.0  # skeleton branches shorter than this are spurs of a blobby row end
 TANGENT_PX = 10.0  # how far back from a piece end its direction is measured
-MAX_GAP_SPACINGS = 4.0  # longest gap along a row that is still the same row
+MAX_GAP_SPACINGS = 2.5  # longest gap along a row that is still the same row
 MAX_FLANKED_GAP_SPACINGS = 8.0  # ... and where rows run on beside the gap on both sides
 MAX_OFFSET_SPACINGS = 0.3  # how far across the row direction the far side of a gap may lie
 JUNCTION_PX = 4.0  # gaps this short are junctions split apart: only the directions must agree

@@ -163,10 +163,10 @@ def test_a_long_gap_between_rows_that_run_on_is_a_bay_of_dead_vines_not_two_bloc
 def test_a_track_across_every_row_splits_the_field_into_two_blocks():
     centres = [20, 40, 60, 80, 100, 120]
     rows = _straight_rows(centres)
-    rows[120:200] = False  # a 4-spacing track square to the rows: the rows do end there
+    rows[120:180] = False  # a 3-spacing headland square to the rows between two blocks
     pairing = find_lanes(rows, np.zeros((0, 2)), np.zeros(0, int))
     assert len(pairing.lanes) == 2 * (len(centres) - 1)
-    assert all(lane.path_px[:, 1].max() < 125 or lane.path_px[:, 1].min() > 195 for lane in pairing.lanes)
+    assert all(lane.path_px[:, 1].max() < 125 or lane.path_px[:, 1].min() > 175 for lane in pairing.lanes)
 
 
 @pytest.mark.parametrize("kind", ["straight", "curved"])
