@@ -29,6 +29,8 @@ from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_header
 from headland.edge.scale import prepare
 from headland.edge.working import WorkingResolutionError, read_probe, read_working
 from headland.mission import files
+from headland.mission.headland_split import split_on_lanes
+from headland.mission.lane_mouths import refine_positions
 from headland.mission.lanes import find_lanes
 from headland.mission.mission_items import fence_items, mission_items
 from headland.mission.preview import render_preview, write_preview
@@ -89,7 +91,8 @@ def model_detector(model: WaypointModel) -> Detector:
     def detect(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         model_input = prepare(rows)
         found = model.detect(model_input.rows)
-        strong = found.label >= 0
+        strong = np.flatnonzero(found.label >= 0)
+        strong = strong[np.argsort(-found.confidence[strong], kind="stable")]  # strongest first
         return model_input.to_original(found.xy[strong]), found.label[strong]
 
     return detect
@@ -140,6 +143,11 @@ def plan_mask(
         )
     with _stage(timings, "lanes"):
         pairing = find_lanes(rows, xy, labels)
+        # Each waypoint's headland made consistent with the lanes, the waypoint at each lane end
+        # put on its mouth: what ``headland evaluate`` scores as method "lanes". The detectors
+        # give their strongest waypoints first, which is the one a lane end keeps.
+        labels = split_on_lanes(pairing, xy, labels, np.ones(len(xy))).labels
+        xy = refine_positions(pairing, xy, -np.arange(len(xy), dtype=float))
     if len(pairing.lanes) < 2:
         raise PlanError(
             f"{mask_path}: {len(pairing.lanes)} lane(s) found ({len(xy)} waypoints): "

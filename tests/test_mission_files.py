@@ -15,6 +15,8 @@ from headland.edge.mask_io import read_mask
 from headland.edge.plan import PlanError, plan_mask
 from headland.mission import files
 from headland.mission.items import Command
+from headland.mission.lane_mouths import refine_positions
+from headland.mission.lanes import find_lanes
 from headland.mission.rover import RoverConfig
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "vineyard.tif"
@@ -131,8 +133,11 @@ def test_waypoints_land_where_the_mask_says(planned):
     )
     from headland.edge.mask_io import read_mask
 
+    # The planner puts the waypoint at each lane end on the lane's mouth (mission.lane_mouths).
+    pairing = find_lanes(field.mask, field.waypoints, field.labels)
+    placed = refine_positions(pairing, field.waypoints, -np.arange(len(field.waypoints), dtype=float))
     back = GeoTransformer(read_mask(EXAMPLE).georef).lonlat_to_pixel(lonlat)
-    assert np.max(np.linalg.norm(back - field.waypoints, axis=1)) < 0.01
+    assert np.max(np.linalg.norm(back - placed, axis=1)) < 0.01
 
 
 def test_a_mask_without_georeference_plans_in_metres_only(tmp_path):
