@@ -207,29 +207,28 @@ def _bridge(pieces: list[np.ndarray], spacing_px: float, mask: np.ndarray) -> li
     if not ends:
         return []
     xy = np.array([e[2] for e in ends])
-    max_gap = MAX_GAP_SPACINGS * spacing_px
-    links = []
-    for a, b in cKDTree(xy).query_pairs(MAX_FLANKED_GAP_SPACINGS * spacing_px):
-        pa, _, ea, ta = ends[a]
-        pb, _, eb, tb = ends[b]
-        if pa == pb:
-            continue
-        gap = eb - ea
-        d = float(np.linalg.norm(gap))
-        facing = float(-(ta @ tb))  # 1: the two pieces continue one another
-        if d <= JUNCTION_PX:
-            if facing > np.cos(np.radians(45)):
-                links.append((d, a, b))
-            continue
-        g = gap / d
-        offset = abs(float(ta[0] * gap[1] - ta[1] * gap[0]))
-        if (
-            ta @ g > np.cos(np.radians(30))
-            and -(tb @ g) > np.cos(np.radians(30))
-            and offset <= MAX_OFFSET_SPACINGS * spacing_px
-            and (d <= max_gap or _flanked(mask, ea, eb, spacing_px))
-        ):
-            links.append((d * (2 - facing), a, b))
+    out = np.array([e[3] for e in ends])
+    piece = np.array([e[0] for e in ends])
+    pairs = cKDTree(xy).query_pairs(MAX_FLANKED_GAP_SPACINGS * spacing_px, output_type="ndarray")
+    a, b = pairs[:, 0], pairs[:, 1]
+    keep = piece[a] != piece[b]
+    a, b = a[keep], b[keep]
+    gap = xy[b] - xy[a]
+    d = np.linalg.norm(gap, axis=1)
+    facing = -np.sum(out[a] * out[b], axis=1)  # 1: the two pieces continue one another
+    g = gap / np.maximum(d, 1e-9)[:, None]
+    offset = np.abs(out[a, 0] * gap[:, 1] - out[a, 1] * gap[:, 0])
+    junction = (d <= JUNCTION_PX) & (facing > np.cos(np.radians(45)))
+    along = (
+        (d > JUNCTION_PX)
+        & (np.sum(out[a] * g, axis=1) > np.cos(np.radians(30)))
+        & (-np.sum(out[b] * g, axis=1) > np.cos(np.radians(30)))
+        & (offset <= MAX_OFFSET_SPACINGS * spacing_px)
+    )
+    links = [(float(d[k]), int(a[k]), int(b[k])) for k in np.flatnonzero(junction)]
+    for k in np.flatnonzero(along):
+        if d[k] <= MAX_GAP_SPACINGS * spacing_px or _flanked(mask, xy[a[k]], xy[b[k]], spacing_px):
+            links.append((float(d[k] * (2 - facing[k])), int(a[k]), int(b[k])))
     partner: dict[int, int] = {}
     group = list(range(len(pieces)))
 
