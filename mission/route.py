@@ -244,6 +244,8 @@ def plan_route(
     for index, trace in zip(order, traces, strict=True):
         between = pairing.lanes[index].rows
         traced = outline.centred(densify(smooth(trace, spacing_px), CHECK_STEP_PX), between, spacing_px / 4)
+        # Near a row end the middle is not defined (the cap is all round): off the cap instead.
+        traced = outline.kept_off(traced, half_width_px)
         entry, exit_ = traced[0], traced[-1]  # the lane's ends, in the middle of the strip too
         inward = end_direction(traced, True, spacing_px)
         outward = end_direction(traced, False, spacing_px)

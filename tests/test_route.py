@@ -13,7 +13,7 @@ from headland.mission.lane_score import match_lanes, tolerance_px
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
 from headland.mission.route import _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
-from headland.models.fields import generate_field
+from headland.models.fields import FieldConfig, generate_field
 
 ROW_SPACING_M = 3.0
 
@@ -49,6 +49,16 @@ def test_every_lane_once_no_row_crossed_turns_within_radius(kind, index):
     for leg in route.legs:
         if leg.kind == "turn":
             assert _tightest_radius(leg.points_px) >= 0.98 * radius_px
+
+
+def test_a_lane_just_as_wide_as_the_rover_keeps_off_the_round_end_of_its_shorter_row():
+    """bench/plan.py's 50-row field: lane 2 leaves 0.98 m for the 1 m rover, and where its upper row
+    ends the middle of the lane is not defined; the path used to pass 7 cm too close to that row's end."""
+    cfg = FieldConfig(size=800, border=40, rows=(50, 50), quad_border_prob=0.0)
+    field = next(f for f in (generate_field(7, i, "straight", cfg) for i in range(50)) if len(f.rows) == 50)
+    pairing = find_lanes(field.mask, field.waypoints, field.labels)
+    route = plan_route(field.mask, pairing, 2.8 / field.spacing, RoverConfig())
+    assert route.checks["no_row_crossing"].passed, route.checks["no_row_crossing"].detail
 
 
 @pytest.mark.parametrize("index", [0, 1, 2, 3])
