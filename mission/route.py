@@ -255,12 +255,8 @@ def plan_route(
         way_in = np.concatenate([outline.centred(way_in[:-1], between, spacing_px / 4), way_in[-1:]])
         way_out = np.concatenate([outline.centred(way_out[:-1], between, spacing_px / 4), way_out[-1:]])
         # Past the rows' ends, off a row end's round cap by the rover's half width.
-        way_in = np.concatenate(
-            [way_in[:1], outline.kept_off(way_in[1:], half_width_px)]
-        )
-        way_out = np.concatenate(
-            [way_out[:1], outline.kept_off(way_out[1:], half_width_px)]
-        )
+        way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)])
+        way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)])
         lanes.append(
             (
                 index,
