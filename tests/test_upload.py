@@ -238,6 +238,64 @@ def test_read_back_goes_on_after_the_vehicle_abandons_it(vehicle):
     assert result.elapsed > 3.0 and len(lists) >= 2 and lists[-1] > outage[0] + 2.5
 
 
+def test_read_back_walks_from_0_when_the_vehicle_started_over_and_its_count_was_lost(vehicle):
+    mission = field_mission(200)
+    outage: list[bool] = []  # from the first request for item 150 until a MISSION_COUNT was lost
+    count_lost: list[bool] = []
+    after: list[tuple[str, int]] = []  # what the vehicle sent once its MISSION_COUNT was lost
+    lost_before: list[bool] = []  # the first request for item 100 is lost: the walk goes on from there
+
+    def uplink(packet: bytes) -> bool:
+        if not lost_before and _is(packet, "MISSION_REQUEST_INT", seq=100):
+            lost_before.append(True)
+            return True
+        if not outage and _is(packet, "MISSION_REQUEST_INT", seq=150):
+            outage.append(True)
+        return bool(outage) and not count_lost and _is(packet, "MISSION_REQUEST_INT")
+
+    def downlink(packet: bytes) -> bool:
+        if count_lost:
+            after.extend((m.get_type(), getattr(m, "seq", -1)) for m in messages_in(packet))
+        elif outage and _is(packet, "MISSION_COUNT"):
+            count_lost.append(True)  # MAVSDK gave the download up and answered a list again: lost
+            return True
+        return False
+
+    link_faults = LossyLink(vehicle.port, drop_uplink_if=uplink, drop_downlink_if=downlink, max_seconds=60)
+    with link_faults as proxy, connect(proxy) as link:
+        client = MissionClient(link, silence_timeout=2.0)
+        uploaded = client.upload(mission)
+        result = client.download()
+    assert uploaded.ok, uploaded.message
+    assert result.ok, result.message
+    assert same(mission, result.items, MissionType.MISSION) and count_lost
+    # MAVSDK then serves only item 0 and ignores every list until it gives that download up too: it
+    # was asked for item 0 in that download, not walked again from a later MISSION_COUNT.
+    sent = [kind for kind, seq in after if kind == "MISSION_COUNT" or (kind, seq) == ("MISSION_ITEM_INT", 0)]
+    assert sent and sent[0] == "MISSION_ITEM_INT", sent[:5]
+
+
+def test_a_vehicle_still_asking_for_the_last_item_is_waited_for(vehicle):
+    mission = field_mission(60)
+    asked: list[bool] = []  # MAVSDK asks again for an item it lacks every 0.5 s, five times
+
+    def downlink(packet: bytes) -> bool:
+        if _is(packet, "MISSION_REQUEST_INT", seq=59):
+            asked.append(True)
+        return False
+
+    def uplink(packet: bytes) -> bool:  # the last item is lost until MAVSDK asked for it three times
+        return len(asked) < 3 and _is(packet, "MISSION_ITEM_INT", seq=59)
+
+    last_item_late = LossyLink(vehicle.port, drop_uplink_if=uplink, drop_downlink_if=downlink, max_seconds=60)
+    with last_item_late as proxy, connect(proxy) as link:
+        result = MissionClient(link).upload(mission)
+    assert result.ok, result.message
+    # The resends of the last item went unanswered for a second, but the vehicle's own requests said
+    # it was still waiting: the upload ended on its ACCEPTED, not on a read-back.
+    assert result.note == "" and vehicle.stored_counts == [60] and len(asked) >= 3
+
+
 def test_read_back_stops_at_the_callers_deadline(vehicle):
     no_items = LossyLink(vehicle.port, drop_downlink_if=lambda p: _is(p, "MISSION_ITEM_INT"), max_seconds=60)
     with no_items as proxy, connect(proxy) as link:

@@ -130,14 +130,18 @@ class ItemReader:
       requests have come (a lost answer is then found in a round trip, not a timeout).
     - MAVSDK answers only a request for the item after the last one it answered, or for an earlier
       one (which sets it back there), and abandons the download after five backward requests in a row
-      or 2.5 s without requests; after that it answers MISSION_REQUEST_LIST again, and then only from
-      item 0. So up to WALK requests walk forward in order from where an item went missing, items
-      already held included (go-back-N; a longer walk has more to walk again after each loss); once
-      walks go back often (timing.lossy), requests go out twice. A walk is trusted only once its first item
+      (a request for the item it expects between them clears the count) or 2.5 s without requests;
+      after that it answers MISSION_REQUEST_LIST again, and then only from item 0. So up to WALK
+      requests walk forward in order from where an item went missing, items already held included
+      (go-back-N; a longer walk has more to walk again after each loss); once walks go back often
+      (timing.lossy), every request goes out twice, the walk's first one included (when it is lost,
+      the rest of the walk is ignored until the timeout). A walk is trusted only once its first item
       arrived, since answers to the previous walk's requests are still on the way. After
       RELIST_AFTER timeouts in a row without an item, the list is asked for again: an answer says
       the vehicle started over, and the walk goes back to 0 (ArduPilot answers it too, which
-      changes nothing).
+      changes nothing). A timeout after that list goes back to 0 as well: a vehicle that started
+      over and lost its MISSION_COUNT to us answers a request for item 0 and nothing else (MAVSDK
+      ignores every list and every later request then, until it gives that download up 2.5 s later).
     The download never counts break-offs: it goes on while the vehicle answers anything (HEARTBEATs
     included) and stops at `deadline` (time.monotonic()) or after `silence_timeout` s of silence.
     """
@@ -177,6 +181,7 @@ class ItemReader:
         self._walk_backs = 0
         self._list_sent_at = 0.0
         self._relisted = False  # a MISSION_REQUEST_LIST went out after the count was known
+        self._since_relist = 0  # timeouts since that list, without an answer
         self._heard_at = 0.0  # the vehicle's last message of any kind
         self._timeouts = 0  # in a row, without an item or count in between
         self._busy_ack: int | None = None  # the last not-final ACK, to explain a deadline
@@ -237,7 +242,10 @@ class ItemReader:
         self._timeouts += 1
         if self._count is not None and self._timeouts % self.RELIST_AFTER == 0:
             self._relisted = True  # the vehicle may have abandoned the download: does it list again?
+            self._since_relist = 0
             self._send_list(resend=True)
+        elif self._relisted:
+            self._since_relist += 1
         if self._count is None:
             self._send_list(resend=True)
         elif self.any_order:
@@ -245,6 +253,8 @@ class ItemReader:
             for seq, request in list(self._requests.items()):
                 if now >= request.sent_at + interval:
                     self._request(seq)
+        elif self._relisted and self._since_relist == 1:
+            self._walk_back(0)  # the vehicle may have started over and lost its MISSION_COUNT to us
         else:
             seq = min(self._lowest_missing, self._walk_next())
             if self._timeouts > 1:
@@ -291,6 +301,7 @@ class ItemReader:
         if request is not None:
             self.timer.answered(now - request.sent_at, request.resent)
             self._timeouts = 0
+            self._relisted = False  # the vehicle answers the download we walk
         if self._items[seq] is None:
             self._items[seq] = item_from_message(msg)
             self._held += 1
@@ -360,10 +371,10 @@ class ItemReader:
     def _request(self, seq: int) -> None:
         link = self.link
         # Walking on a lossy link, one lost request would stall the walk until the timeout: requests
-        # go out twice. Not the walk's first one: a vehicle already past it would count every copy
-        # of it and of the next as one more backward request, and MAVSDK gives up after five.
+        # go out twice. The copy of a request the vehicle answered is a backward request, but the
+        # next request, for the item it then expects, clears its count.
         walk_lossy = not self.any_order and lossy(self._walk_backs, self._held)
-        copies = 2 if walk_lossy and seq != self._walk_from else 1
+        copies = 2 if walk_lossy else 1
         for _ in range(copies):
             link.mav.mission_request_int_send(
                 link.target_system, link.target_component, seq, self.mission_type
