@@ -52,6 +52,7 @@ class ItemSender:
 
     WINDOW = 8
     LISTEN = 1.5  # s: longer than ArduPilot's (1 s) and MAVSDK's (0.5 s) re-request period
+    FINAL_QUIET = 1.0  # s without a request after the last item before the resends can end the wait
 
     def __init__(
         self,
@@ -78,6 +79,8 @@ class ItemSender:
         self._waiting_since = 0.0  # last send of what the vehicle should answer next (for the round trip)
         self._moved_on_at = 0.0  # when the vehicle last moved the upload on (silence is measured from it)
         self._resends = 0  # since the vehicle last moved the upload on
+        self._final_silences = 0  # resends of the last item in a row without an answer or a request
+        self._asked_at = 0.0  # the vehicle's last request
         self._silences = 0  # in this upload
 
     @property
@@ -94,9 +97,15 @@ class ItemSender:
         """Upload; None on the final ACCEPTED, else why the upload is unconfirmed once the last item was out.
 
         Unconfirmed: the vehicle fell silent (NO_FINAL_ACK) or answered MISSION_ACK ERROR
-        (ERROR_AFTER_LAST). Either way it may hold the whole upload or only part of it: the final
-        ACCEPTED may have been lost (MAVSDK does not repeat it, and ArduPilot answers the item we then
-        resend with ERROR, since it takes no more items), and only a read-back can tell. Raises
+        (ERROR_AFTER_LAST). Silent after the last item means `final_ack_wait` s, or sooner MIN_RESENDS
+        resends of it in a row without an answer and FINAL_QUIET s without a request: a vehicle still
+        waiting for it takes the copy that gets through and answers ACCEPTED (at 30 % loss each way,
+        items sent twice, ten resends all unanswered are a chance of 4 in 100,000), and asks for it
+        again on its own (MAVSDK every 0.5 s, ArduPilot every second). On a slow link the resends
+        take longer than `final_ack_wait`, which then decides. Either way it may hold the whole
+        upload or only part of it: the final ACCEPTED may have been lost (MAVSDK does not repeat it,
+        and ArduPilot answers the item we then resend with ERROR, since it takes no more items), and
+        only a read-back can tell. Raises
         UploadRefused for any other error MISSION_ACK, UploadSilent when the vehicle stops answering
         before the last item.
         """
@@ -106,6 +115,9 @@ class ItemSender:
             now = time.monotonic()
             limit = self.final_ack_wait if self.last_sent else self.silence_timeout
             deadline = self._resend_at
+            if self.last_sent and self._final_silences >= MIN_RESENDS:
+                if now - max(self._asked_at, start) >= self.FINAL_QUIET:
+                    return NO_FINAL_ACK
             if now - self._moved_on_at >= limit:
                 if self.last_sent:
                     return NO_FINAL_ACK
@@ -170,6 +182,7 @@ class ItemSender:
         for seq in range(self._asked, top + 1):
             self.retransmissions += seq in self.sent_at
             self._send_item(seq, resend=True)
+        self._final_silences += top == len(self.items) - 1
 
     def _on_ack(self, result: int, since_start: float) -> bool:
         """True when the ACK ends the upload well; raises for a refusal."""
@@ -191,6 +204,7 @@ class ItemSender:
         """Answer a request; one for a seq not asked for before moves the upload on."""
         if seq >= len(self.items):
             return  # a stray request from an earlier, longer upload
+        self._final_silences, self._asked_at = 0, now  # the vehicle asks: it is still in the upload
         if seq not in self._requested:
             self.timer.answered(now - self._waiting_since, self._resent)
             self._requested.add(seq)
