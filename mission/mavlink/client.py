@@ -198,7 +198,12 @@ class MissionClient:
                 self._retransmissions += sender.retransmissions
 
     def _still_beating(self) -> bool:
-        """A HEARTBEAT within the silence timeout (one a second; on a lossy link some are lost)."""
+        """A HEARTBEAT within the silence timeout (one a second; on a lossy link some are lost).
+
+        One read while the upload waited counts: the vehicle beat all through its silence.
+        """
+        if time.monotonic() - self.link.heartbeat_at < self.silence_timeout:
+            return True
         return self.link.receive({"HEARTBEAT"}, time.monotonic() + self.silence_timeout) is not None
 
     def _download(self, mission_type: MissionType, stage: str) -> list[MissionItem]:

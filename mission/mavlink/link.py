@@ -80,6 +80,7 @@ class VehicleLink:
         self.target_system = 0
         self.target_component = 0
         self.autopilot = mavlink2.MAV_AUTOPILOT_INVALID  # from the vehicle's HEARTBEAT
+        self.heartbeat_at = float("-inf")  # time.monotonic() of the vehicle's last HEARTBEAT we read
         self.unsigned_rejected = 0
         if signing_key is not None:
             self._conn.setup_signing(
@@ -130,6 +131,7 @@ class VehicleLink:
             self.target_system = msg.get_srcSystem()
             self.target_component = msg.get_srcComponent()
             self.autopilot = msg.autopilot
+            self.heartbeat_at = time.monotonic()
             return
 
     @property
@@ -148,12 +150,16 @@ class VehicleLink:
     def receive(self, types: Collection[str], deadline: float) -> mavlink2.MAVLink_message | None:
         """The next message of one of `types` from the target autopilot for us, or None at `deadline`.
 
-        Messages from other systems or addressed to another ground station are skipped.
+        Messages from other systems or addressed to another ground station are skipped. The target's
+        HEARTBEATs are noted (`heartbeat_at`) whatever `types` asks for.
         """
         while True:
             msg = self._next_message(deadline)
             if msg is None:
                 return None
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == self.target_system:
+                if msg.type != mavlink2.MAV_TYPE_GCS:
+                    self.heartbeat_at = time.monotonic()
             if msg.get_type() not in types or msg.get_srcSystem() != self.target_system:
                 continue
             if self.target_component and msg.get_srcComponent() != self.target_component:
