@@ -63,16 +63,34 @@ def _items_with_legs(
     )
     items = [(home_item, 0), (_speed(rover.turn_speed_m_s), 0), (_waypoint(start, alt), 0)]
     min_px = MIN_WAYPOINT_SPACING_M / route.m_per_px
+    placed = [(route.start_px, True)]  # the waypoints so far (px) and whether they must stay
+
+    def add(point_px, lonlat, index: int, stays: bool) -> None:
+        # A leg shorter than the spacing (an exit just past a row end) brings two waypoints too
+        # close: the lane's ends and vertices keep their places, a headland waypoint gives way.
+        while np.linalg.norm(point_px - placed[-1][0]) < min_px:
+            if not stays:
+                return
+            if placed[-1][1]:
+                break
+            placed.pop()
+            items.pop()  # a headland waypoint: no command item follows one
+        items.append((_waypoint(lonlat, alt), index))
+        placed.append((point_px, stays))
+
     for index, leg in enumerate(route.legs):
-        points = to_lonlat(_spaced(leg.points_px, min_px))
+        points = _spaced(leg.points_px, min_px)[1:]  # its first point closes the leg before it
+        lonlat = to_lonlat(points)
         if leg.kind == "lane":
             items.append((_speed(rover.lane_speed_m_s), index))
             items += [(item, index) for item in _implement(rover, True)]
-            items += [(_waypoint(p, alt), index) for p in points[1:]]
+            for p, q in zip(points, lonlat, strict=True):
+                add(p, q, index, stays=True)
             items += [(item, index) for item in _implement(rover, False)]
             items.append((_speed(rover.turn_speed_m_s), index))
-        else:  # its first point closes the leg before it
-            items += [(_waypoint(p, alt), index) for p in points[1:]]
+        else:  # an entry ends where its lane begins
+            for k, (p, q) in enumerate(zip(points, lonlat, strict=True)):
+                add(p, q, index, stays=leg.kind == "entry" and k == len(points) - 1)
     return items
 
 
