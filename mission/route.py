@@ -251,9 +251,14 @@ def plan_route(
         outward = end_direction(traced, False, spacing_px)
         way_in, heading_in = grid.drive_out(entry, -inward, spacing_px, extra_px, reach_px, radius_px)
         way_out, heading_out = grid.drive_out(exit_, outward, spacing_px, extra_px, reach_px, radius_px)
-        # Where the way out still runs between the lane's two rows, it keeps to the middle too.
-        way_in = np.concatenate([outline.centred(way_in[:-1], between, spacing_px / 4), way_in[-1:]])
-        way_out = np.concatenate([outline.centred(way_out[:-1], between, spacing_px / 4), way_out[-1:]])
+        # Where the way out still runs between the lane's two rows, it keeps to the middle too
+        # (from the lane's end on: that is where the lane leg ends, exactly).
+        way_in = np.concatenate(
+            [way_in[:1], outline.centred(way_in[1:-1], between, spacing_px / 4), way_in[-1:]]
+        )
+        way_out = np.concatenate(
+            [way_out[:1], outline.centred(way_out[1:-1], between, spacing_px / 4), way_out[-1:]]
+        )
         # Past the rows' ends, off a row end's round cap by the rover's half width.
         way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)])
         way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)])
