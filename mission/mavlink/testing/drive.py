@@ -32,10 +32,15 @@ class DriveResult:
 
 
 def home_pose(route: Route, to_lonlat: LonLat) -> tuple[float, float, float, float]:
-    """Where the rover waits: the route's start, facing along its first leg (lat, lon, alt, heading)."""
+    """Where the rover waits: a metre before the route's start, facing along its first leg, as an
+    operator would set it down in front of the field (lat, lon, alt, heading). Set down on the start
+    itself, a rover that moves before AUTO holds (the SITL's EKF drops it back to HOLD early after
+    boot and it is armed again) has passed its first waypoint and loops back to reach it."""
     first = route.legs[0].points_px
-    lon, lat = to_lonlat(first[:1])[0]
-    east, north = to_lonlat(first[1:2])[0] - to_lonlat(first[:1])[0]
+    ahead = first[-1] - first[0]
+    back = first[0] - ahead / max(float(np.linalg.norm(ahead)), 1e-9) / route.m_per_px
+    lon, lat = to_lonlat(back[None])[0]
+    east, north = to_lonlat(first[:1])[0] - to_lonlat(back[None])[0]
     heading = math.degrees(math.atan2(east * math.cos(math.radians(lat)), north)) % 360
     return float(lat), float(lon), 0.0, heading
 
