@@ -144,12 +144,15 @@ class RowOutline:
         straight away from it by what it lacks, where that leaves it no nearer to any other row."""
         path = np.asarray(path_px, float).copy()
         for _ in range(2):
-            d, at = self._nearest_edge(path, None)
-            near = np.flatnonzero((d < distance_px) & (d > 0))
-            if not len(near):
+            # Only points the drawn outline puts about that near need an exact look.
+            look = np.flatnonzero(self.coarse_clearance(path) < distance_px + RASTER_ERROR_PX)
+            d, at = self._nearest_edge(path[look], None)
+            near = (d < distance_px) & (d > 0)
+            if not near.any():
                 break
-            pushed = path[near] + (distance_px - d[near] + 0.01)[:, None] * _unit(path[near] - at[near])
-            better = self.clearance(pushed) > d[near]
+            d, at, near = d[near], at[near], look[near]
+            pushed = path[near] + (distance_px - d + 0.01)[:, None] * _unit(path[near] - at)
+            better = self.clearance(pushed) > d
             path[near[better]] = pushed[better]
         return path
 
