@@ -4,26 +4,14 @@ original (same lanes, route length within 3 %, start within 2 m), with the shipp
 import json
 
 import pytest
-from gdal_masks import EXAMPLE, VARIANTS, compare, planned_field, write_variant
+from gdal_masks import VARIANTS, compare, planned_field, write_variant
 
-from headland.edge.inference import WaypointModel
-from headland.edge.plan import DEFAULT_MODEL, model_detector, plan_mask
-
-
-@pytest.fixture(scope="module")
-def detect():
-    return model_detector(WaypointModel(DEFAULT_MODEL, threads=1))
-
-
-@pytest.fixture(scope="module")
-def original(detect, tmp_path_factory):
-    out = tmp_path_factory.mktemp("original") / "vineyard"
-    plan_mask(EXAMPLE, out, detect)
-    return planned_field(out)
+from headland.edge.plan import plan_mask
 
 
 @pytest.mark.parametrize("name", list(VARIANTS))
 def test_a_variant_plans_like_the_original(detect, original, tmp_path, name):
+    _, original = original  # the field read back from the plan's files
     path = write_variant(name, tmp_path / "in")
     result = plan_mask(path, tmp_path / "out", detect)
     failed = [name for name, check in result.route.checks.items() if not check.passed]

@@ -12,10 +12,9 @@ from gdal_masks import EXAMPLE, planned_field, write_scaled
 from headland.edge import mask_io
 from headland.edge.daemon.waypoints import WaypointSource
 from headland.edge.georef import Georef, pixel_to_map, write_geotiff
-from headland.edge.inference import WaypointModel
 from headland.edge.labelled import read_waypoints, write_waypoints
 from headland.edge.mask_io import MaskError, MaskLimits, read_header, read_mask
-from headland.edge.plan import DEFAULT_MODEL, model_detector, plan_mask, surveyed
+from headland.edge.plan import plan_mask, surveyed
 from headland.edge.working import WorkingResolutionError, working_shape
 from headland.mission.rover import RoverConfig
 
@@ -131,18 +130,6 @@ def _small_tif(tmp_path):
 
 
 # --- plans ------------------------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def detect():
-    return model_detector(WaypointModel(DEFAULT_MODEL, threads=1))
-
-
-@pytest.fixture(scope="module")
-def original(detect, tmp_path_factory):
-    out = tmp_path_factory.mktemp("original") / "vineyard"
-    result = plan_mask(EXAMPLE, out, detect)
-    return result, planned_field(out)
 
 
 def _lanes_in_order(original, variant) -> int:
