@@ -22,7 +22,7 @@ STEP_PX = 2.0  # spacing of the centreline vertices
 MIN_PIECE_PX = 4.0  # skeleton branches shorter than this are spurs of a blobby row end
 TANGENT_PX = 10.0  # how far back from a piece end its direction is measured
 MAX_GAP_SPACINGS = 2.5  # longest gap along a row that is still the same row
-MAX_FLANKED_GAP_SPACINGS = 8.0  # ... and where rows run on beside the gap on both sides
+MAX_FLANKED_GAP_SPACINGS = 8.0  # ... and where a row runs on beside the gap
 MAX_OFFSET_SPACINGS = 0.3  # how far across the row direction the far side of a gap may lie
 JUNCTION_PX = 4.0  # gaps this short are junctions split apart: only the directions must agree
 DRAWN_ON_SPACINGS = 2.0  # a row end is drawn on at most this far where the drawn row goes on
@@ -122,7 +122,7 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
 
     ``spacing_px`` (the distance between neighbouring rows) sets how long a gap along a row may be
     and how far across the row its far side may lie."""
-    chains = _bridge(pieces.chains, spacing_px, pieces.mask)
+    chains = _bridge(pieces.chains, spacing_px, pieces.mask, pieces.width_px)
     half = pieces.width_px / 2
     reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
     rows = [
@@ -194,12 +194,14 @@ def _end_pose(chain: np.ndarray, at_start: bool) -> tuple[np.ndarray, np.ndarray
     return pts[0], out / max(float(np.linalg.norm(out)), 1e-9)
 
 
-def _bridge(pieces: list[np.ndarray], spacing_px: float, mask: np.ndarray) -> list[list[np.ndarray]]:
+def _bridge(
+    pieces: list[np.ndarray], spacing_px: float, mask: np.ndarray, width_px: float
+) -> list[list[np.ndarray]]:
     """Join pieces end to end where one continues the other; chains of oriented pieces.
 
     A gap of up to MAX_GAP_SPACINGS is a few missing vines. A longer one is still a gap in the
-    row, not its end, where the neighbouring rows run on beside it on both sides: a bay of dead
-    vines inside the block, which the lanes on either side pass through."""
+    row, not its end, where a neighbouring row runs on beside it: a bay of dead vines inside the
+    block, or the point of a notch, which the lanes on either side pass through."""
     ends = []  # (piece, at_start, point, outward)
     for i, piece in enumerate(pieces):
         for at_start in (True, False):
@@ -226,9 +228,23 @@ def _bridge(pieces: list[np.ndarray], spacing_px: float, mask: np.ndarray) -> li
         & (offset <= MAX_OFFSET_SPACINGS * spacing_px)
     )
     links = [(float(d[k]), int(a[k]), int(b[k])) for k in np.flatnonzero(junction)]
-    for k in np.flatnonzero(along):
-        if d[k] <= MAX_GAP_SPACINGS * spacing_px or _flanked(mask, xy[a[k]], xy[b[k]], spacing_px):
+    short = along & (d <= MAX_GAP_SPACINGS * spacing_px)
+    links += [(float(d[k] * (2 - facing[k])), int(a[k]), int(b[k])) for k in np.flatnonzero(short)]
+    # A long gap is bridged where a row runs beside it all along; a bridged gap is a row beside
+    # the next one, so that the gaps of a notch's point, which shrink row by row, bridge in turn.
+    rows = mask.astype(np.uint8)
+    width = max(int(round(width_px)), 1)
+    pending = list(np.flatnonzero(along & ~short))
+    while pending:
+        bridged = [k for k in pending if _flanked(rows, xy[a[k]], xy[b[k]], spacing_px)]
+        if not bridged:
+            break
+        for k in bridged:
             links.append((float(d[k] * (2 - facing[k])), int(a[k]), int(b[k])))
+            cv2.line(
+                rows, tuple(np.rint(xy[a[k]]).astype(int)), tuple(np.rint(xy[b[k]]).astype(int)), 1, width
+            )
+        pending = [k for k in pending if k not in bridged]
     partner: dict[int, int] = {}
     group = list(range(len(pieces)))
 
@@ -278,19 +294,16 @@ def _bridge(pieces: list[np.ndarray], spacing_px: float, mask: np.ndarray) -> li
 
 
 def _flanked(mask: np.ndarray, a: np.ndarray, b: np.ndarray, spacing_px: float) -> bool:
-    """Whether the two neighbouring rows (a row within 1.5 spacings) lie on both sides of the
-    straight gap from ``a`` to ``b``, all along it (every half spacing)."""
+    """Whether a neighbouring row (a row within 1.5 spacings) lies on one side of the straight
+    gap from ``a`` to ``b``, all along it (every half spacing)."""
     gap = b - a
     length = float(np.linalg.norm(gap))
     along = gap / length
     across = np.array([-along[1], along[0]])
-    for t in np.arange(spacing_px / 2, length, spacing_px / 2):
-        p = a + t * along
-        if not (
-            row_beside(mask, p, across, 1.5 * spacing_px) and row_beside(mask, p, -across, 1.5 * spacing_px)
-        ):
-            return False
-    return True
+    samples = [a + t * along for t in np.arange(spacing_px / 2, length, spacing_px / 2)]
+    return any(
+        all(row_beside(mask, p, side, 1.5 * spacing_px) for p in samples) for side in (across, -across)
+    )
 
 
 def _lengthened(chain: np.ndarray, mask: np.ndarray, at_least_px: float, at_most_px: float) -> np.ndarray:

@@ -97,3 +97,20 @@ def test_lanes_run_to_where_the_rows_end_where_the_drawing_runs_the_row_ends_tog
     matched = match_lanes(ends, labelled, tolerance_px(labelled))
     hits = np.bincount(matched[matched >= 0], minlength=len(labelled))
     assert hits[28:31].tolist() == [1, 1, 1]
+
+
+def test_lanes_run_through_the_point_of_a_v_notch():
+    """img99 (straight): lanes 26 and 27 run past the point of a V-shaped notch, where their rows
+    have gaps of 3-6 spacings open to the notch on one side; the labeller drives them through.
+    Each gap has a row running beside it all along on one side (a row bridged first counts)."""
+    folder = DATA.parent / "real-straight-dev"
+    xy, labels = read_waypoints(folder)["img99"]
+    labelled = labelled_lanes(xy, labels)
+    pairing = find_lanes(read_mask_png(folder / "img99.png"), xy, labels)
+    ends = np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes])
+    matched = match_lanes(ends, labelled, tolerance_px(labelled))
+    assert np.all(matched >= 0), (
+        f"lanes between rows {[pairing.lanes[i].rows for i in np.flatnonzero(matched < 0)]}"
+    )
+    hits = np.bincount(matched, minlength=len(labelled))
+    assert hits[26:28].tolist() == [1, 1] and np.all(hits == 1), hits.tolist()
