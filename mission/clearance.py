@@ -132,6 +132,28 @@ class RowOutline:
         da, db, _, between = self._across(np.asarray(points_px, float).reshape(-1, 2), rows)
         return np.where(between, da + db, np.inf)
 
+    def gap_width(self, points_px: np.ndarray, up_to_px: float) -> np.ndarray:
+        """Width (px) of the free gap across each point between whichever two rows lie on
+        either side of it (a way out between other rows than its lane's); inf where the gap is
+        wider than ``up_to_px`` or open on one side."""
+        points = np.asarray(points_px, float).reshape(-1, 2)
+        width = np.full(len(points), np.inf)
+        look = np.flatnonzero(self.coarse_clearance(points) < up_to_px + RASTER_ERROR_PX)
+        if not len(look):
+            return width
+        d, at = self._nearest_edge(points[look], None)
+        away = -_unit(at - points[look])
+        # The other row: the first point of the drawn outline straight away from the nearest edge.
+        t = np.arange(RAY_STEP_PX, up_to_px + RASTER_ERROR_PX, RAY_STEP_PX)
+        ray = points[look, None, :] + t[None, :, None] * away[:, None, :]
+        hit = self.coarse_clearance(ray.reshape(-1, 2)).reshape(ray.shape[:2]) <= 0
+        met = hit.any(axis=1) & (d > 0)
+        if met.any():
+            first = ray[met, np.argmax(hit[met], axis=1)]
+            _, other = self._nearest_edge(first, None)
+            width[look[met]] = d[met] + np.linalg.norm(other - points[look[met]], axis=1)
+        return width
+
     def _across(self, points: np.ndarray, rows: tuple[int, int]):
         """Distances to the two rows' edges, the way to the first, and whether the point lies
         between them (the two nearest edge points on opposite sides of it)."""

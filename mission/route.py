@@ -33,6 +33,7 @@ from headland.mission.rover import RoverConfig
 # Legs are checked at points this far apart: the distance to the smoothed rows dips less than
 # a tenth of a pixel between them.
 CHECK_STEP_PX = 1.0
+MAX_WAY_OUT_SPACINGS = 30.0  # longest way out of a lane between two rows
 
 
 @dataclass
@@ -111,19 +112,23 @@ class _Field:
         into the wider strip between the rows around it; straight on would cut into one of them.
         The rover drives on in steps, each turning no more than its turning radius allows, the way
         that keeps most room from the rows a half spacing ahead, until no row is within a spacing
-        on either side; then ``extra_px`` further, straight. Where straight on keeps the rover
-        near the middle, it goes straight on."""
+        on either side (past ``max_px``, until one side is open); then ``extra_px`` further,
+        straight. Where straight on keeps the rover near the middle, it goes straight on."""
         step = 2.0
         turn = min(step / max(radius_px, 1e-9), np.radians(20))
         fan = np.linspace(-turn, turn, 5)
         cos, sin = np.cos(fan), np.sin(fan)
         p, h = np.asarray(start, float), _unit(np.asarray(heading, float))
         points, travelled = [p], 0.0
-        while travelled < max_px:
+        while travelled < MAX_WAY_OUT_SPACINGS * spacing_px:
             normal = np.array([-h[1], h[0]])
-            if not row_beside(self.rows, p, normal, spacing_px) and not row_beside(
-                self.rows, p, -normal, spacing_px
-            ):
+            left, right = (
+                row_beside(self.rows, p, normal, spacing_px),
+                row_beside(self.rows, p, -normal, spacing_px),
+            )
+            # Past ``max_px`` only between two rows: a lane that ends deep inside the field, at a
+            # row shorter than those around it, opens into a strip that leads out to a headland.
+            if not (left or right) or (travelled >= max_px and not (left and right)):
                 break
             options = np.stack([cos * h[0] - sin * h[1], sin * h[0] + cos * h[1]], 1)
             room = self.outline.coarse_clearance(p + 0.5 * spacing_px * options)
@@ -405,7 +410,9 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
             middle, row=lane.rows[1]
         )
         for way in ways.get(lane.index, []):
-            free = np.concatenate([free, grid.outline.free_width(way, lane.rows)])
+            # Past the lane's rows, a way out may still pass between other rows.
+            gap = grid.outline.gap_width(way, 2 * grid.half_width_px)
+            free = np.concatenate([free, grid.outline.free_width(way, lane.rows), gap])
         route.lane_width_m[lane.index] = round(float(free.min()) * route.m_per_px, 3)
         # A lane path is in the middle to within CENTRED_RESIDUAL_PX: a lane just as wide as
         # the rover needs that much more, or its own path is seen to touch.

@@ -7,13 +7,16 @@ that open onto the side of another block or a notch (img108, img114, img145).
 Skipped where ../shared/data is not beside the project.
 """
 
+import re
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from headland.edge.labelled import read_mask_png, read_waypoints
 from headland.edge.plan import plan_mask
+from headland.mission.lane_path import densify
 from headland.mission.lane_score import labelled_lanes, match_lanes, score_route, tolerance_px
 from headland.mission.lanes import find_lanes
 
@@ -114,3 +117,50 @@ def test_lanes_run_through_the_point_of_a_v_notch():
     )
     hits = np.bincount(matched, minlength=len(labelled))
     assert hits[26:28].tolist() == [1, 1] and np.all(hits == 1), hits.tolist()
+
+
+def _widest_across(mask: np.ndarray, points_px: np.ndarray, reach_px: float) -> np.ndarray:
+    """At each point of a path, the most room (px, to the nearest row pixel) anywhere on the
+    line across it: where this is under half the rover, no rover of that width gets past."""
+    room = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    along = np.gradient(points_px, axis=0)
+    along /= np.maximum(np.linalg.norm(along, axis=1, keepdims=True), 1e-9)
+    across = np.stack([-along[:, 1], along[:, 0]], 1)
+    t = np.arange(-reach_px, reach_px + 0.01, 0.25)
+    q = np.rint(points_px[:, None] + t[None, :, None] * across[:, None]).astype(int)
+    q[..., 0] = q[..., 0].clip(0, mask.shape[1] - 1)
+    q[..., 1] = q[..., 1].clip(0, mask.shape[0] - 1)
+    return room[q[..., 1], q[..., 0]].max(axis=1)
+
+
+def test_a_lane_deep_in_the_field_leaves_through_the_strip_beyond_its_short_row(truth, tmp_path):
+    """img108: labelled lanes 12 and 13 end at a short row deep inside the field, where the strip
+    between the rows around it leads on 30 m to the headland. The ways out follow that strip to
+    the open headland, so that the turn there is one the rover can drive (it was a 1.1 m hairpin
+    turned inside the strip). Where that strip passes the end of a bent row it leaves 0.9 m: the
+    check names the two lanes and that width, and the mask's own pixels agree."""
+    xy, labels = truth["img108"]
+    mask = read_mask_png(DATA / "img108.png")
+    result = plan_mask(DATA / "img108.png", tmp_path / "img108", lambda _: (xy, labels), gsd_m=0.15)
+    assert score_route(result.route.legs, mask, xy, labels).right
+    failed = {k for k, c in result.route.checks.items() if not c.passed}
+    assert failed == {"rover_fits_lanes"}, {k: result.route.checks[k].detail for k in failed}
+    narrow = [int(k) for k in re.findall(r"lane (\d+)", result.route.checks["rover_fits_lanes"].detail)]
+    assert narrow == [18, 19]
+    for lane in narrow:
+        ways = [
+            leg.points_px for leg in result.route.legs if leg.lane == lane and leg.kind in ("entry", "exit")
+        ]
+        widest = min(_widest_across(mask, densify(w, 1.0), 8.0).min() for w in ways)
+        assert 2 * widest * 0.15 < 1.0  # the rover (1.0 m) truly does not pass
+        assert abs(result.route.lane_width_m[lane] - 2 * widest * 0.15) < 0.1
+
+
+def test_a_way_out_along_the_last_row_stops_where_the_turn_fits(truth, tmp_path):
+    """img107: the outermost lanes open onto a wide headland with one row beside the way out. The
+    way out goes on past its usual reach only between two rows: on while any row is beside it, it
+    ran 60 m along the last row and ended in a 0.4 m turn. Every check passes."""
+    xy, labels = truth["img107"]
+    result = plan_mask(DATA / "img107.png", tmp_path / "img107", lambda _: (xy, labels), gsd_m=0.15)
+    assert score_route(result.route.legs, read_mask_png(DATA / "img107.png"), xy, labels).right
+    assert result.route.passed, {k: c.detail for k, c in result.route.checks.items() if not c.passed}
