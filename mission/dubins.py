@@ -31,37 +31,37 @@ class DubinsPath:
         """Points (N, 3) x, y, heading every ``step`` along the path, both ends included."""
         total = self.length
         s = np.linspace(0.0, total, max(int(math.ceil(total / step)) + 1, 2)) / self.radius
-        out = np.empty((len(s), 3))
-        x, y, h = self.start
         r = self.radius
-        begin = 0.0
-        for k, (kind, seg) in enumerate(zip(self.word, self.lengths, strict=True)):
-            last = k == len(self.word) - 1
-            here = (s >= begin) & ((s <= begin + seg) if last else (s < begin + seg))
-            t = s[here] - begin
+        # Each segment's start pose, then every sample from the start of its own segment.
+        poses, x, y, h = [], *self.start
+        for kind, seg in zip(self.word, self.lengths, strict=True):
+            poses.append((x, y, h))
             if kind == "S":
-                out[here] = np.stack([x + t * r * np.cos(h), y + t * r * np.sin(h), np.full(len(t), h)], 1)
                 x, y = x + seg * r * math.cos(h), y + seg * r * math.sin(h)
             else:
                 turn = 1.0 if kind == "L" else -1.0
-                nh = h + turn * t
-                out[here] = np.stack(
-                    [
-                        x + turn * r * (np.sin(nh) - math.sin(h)),
-                        y - turn * r * (np.cos(nh) - math.cos(h)),
-                        nh,
-                    ],
-                    1,
-                )
                 end = h + turn * seg
                 x, y = (
                     x + turn * r * (math.sin(end) - math.sin(h)),
                     y - turn * r * (math.cos(end) - math.cos(h)),
                 )
                 h = end
-            begin += seg
-        out[s > begin] = (x, y, h)  # rounding past the end
-        return out
+        lengths = np.array(self.lengths)
+        begin = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
+        k = np.minimum(np.searchsorted(begin + lengths, s, side="right"), 2)
+        t = np.minimum(s - begin[k], lengths[k])  # rounding past the end stays at the end
+        x0, y0, h0 = np.array(poses).T[:, k]
+        turn = np.array([{"S": 0.0, "L": 1.0, "R": -1.0}[c] for c in self.word])[k]
+        nh = h0 + turn * t
+        straight = turn == 0
+        return np.stack(
+            [
+                np.where(straight, x0 + t * r * np.cos(h0), x0 + turn * r * (np.sin(nh) - np.sin(h0))),
+                np.where(straight, y0 + t * r * np.sin(h0), y0 - turn * r * (np.cos(nh) - np.cos(h0))),
+                nh,
+            ],
+            1,
+        )
 
     def pose_at(self, s: float) -> tuple[float, float, float]:
         x, y, h = self.start

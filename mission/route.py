@@ -332,7 +332,7 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
             max(0.0, grid.reach_between(p0, p1, -h1) - float(p1 @ -h1)),
         )
 
-    further = np.arange(0.0, 6.01, 0.25) * radius_px
+    further = np.arange(0.0, 6.01, 0.5) * radius_px
     room0, room1 = _room(fence, p0, h0), _room(fence, p1, -h1)
     for base0, base1 in starts():
         for extra in further:
@@ -342,9 +342,10 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
             # Where the fence stops one side, the other goes on out: a row that sticks out beside
             # one lane is passed on that side.
             q0, q1 = p0 + min(out0, room0) * h0, p1 - min(out1, room1) * h1
-            # The straight runs out to the turn and back in from it are the rover's too.
+            # The straight runs out to the turn and back in from it are the rover's too; one that
+            # meets a row meets it further out as well.
             if grid.touches(np.array([p0, q0])) or grid.touches(np.array([q1, p1])):
-                continue
+                break
             for path in dubins_paths((q0[0], q0[1], a0), (q1[0], q1[1], a1), radius_px):
                 points = path.sample(step_px)[:, :2]
                 if not grid.touches(points) and _inside(fence, points).all():
