@@ -29,6 +29,7 @@ HOLE_SAMPLES = 3  # rays in a row that may meet another row inside a lane (a str
 BLIND_SPACINGS = 4.0  # how long a lane may be wider than the reach and still be the same lane
 MAX_SPACING_PX = 100.0  # rows further apart are blocks of a field, not its row spacing
 MARK_SPACINGS = 1.0  # a waypoint marks a lane end within this many spacings of it
+STRIP_SPACINGS = 30.0  # longest free strip between two rows from a lane's end out to a headland
 
 
 @dataclass(frozen=True)
@@ -75,8 +76,13 @@ def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePair
     # A waypoint that marks no lane end but stands at the mouth of a free strip between rows that
     # leads to no lane points at a lane the rows did not give; anywhere else it is a false detection.
     paths = cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes])) if pairing.lanes else None
+    lane_ends = (
+        cKDTree([e for lane in pairing.lanes for e in (lane.start_px, lane.end_px)])
+        if pairing.lanes
+        else None
+    )
     near = np.array(
-        [_marks_a_lane_not_found(mask, q, rows, paths, spacing) for q in pairing.unpaired_px], bool
+        [_marks_a_lane_not_found(mask, q, rows, paths, lane_ends, spacing) for q in pairing.unpaired_px], bool
     )
     return replace(
         pairing,
@@ -88,15 +94,18 @@ def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePair
 
 
 def _marks_a_lane_not_found(
-    mask, point: np.ndarray, rows: list[Row], lanes: cKDTree | None, spacing: float
+    mask, point: np.ndarray, rows: list[Row], lanes: cKDTree | None, lane_ends: cKDTree | None, spacing: float
 ) -> bool:
     """Whether ``point`` stands at the mouth of a free strip between rows that leads to no lane:
     within a spacing of a row end, and from there on into the field along that row the ground is
-    free with rows on both sides, and no lane's path comes near. (A detection at the end of the
-    longer of two rows marks the lane that begins further in, at the shorter row's end.)"""
-    ends = [(row.points_px[0], row.points_px[min(3, len(row.points_px) - 1)]) for row in rows]
-    ends += [(row.points_px[-1], row.points_px[max(-4, -len(row.points_px))]) for row in rows]
-    end, inner = min(ends, key=lambda e: float(np.linalg.norm(e[0] - point)))
+    free with rows on both sides, no lane's path comes near, and no lane begins further along the
+    strip. (A detection at the end of the longer of two rows marks the lane that begins further in,
+    at the shorter row's end, or at the end of a short row deep inside the field.)"""
+    ends = [(row.points_px, row.points_px[0], row.points_px[min(3, len(row.points_px) - 1)]) for row in rows]
+    ends += [
+        (row.points_px[::-1], row.points_px[-1], row.points_px[max(-4, -len(row.points_px))]) for row in rows
+    ]
+    line, end, inner = min(ends, key=lambda e: float(np.linalg.norm(e[1] - point)))
     if np.linalg.norm(end - point) > MARK_SPACINGS * spacing:
         return False
     inward = (inner - end) / max(float(np.linalg.norm(inner - end)), 1e-9)
@@ -112,7 +121,27 @@ def _marks_a_lane_not_found(
             return False
         if lanes is not None and lanes.query(p)[0] < spacing / 2:
             return False
-    return True
+    return lane_ends is None or not _leads_to_a_lane(mask, line, point, lane_ends, spacing)
+
+
+def _leads_to_a_lane(mask, line: np.ndarray, point: np.ndarray, lane_ends: cKDTree, spacing: float) -> bool:
+    """Whether the free strip along ``line`` (a row's centreline from the end nearest ``point``
+    inward), on ``point``'s side of it, reaches a lane's end before it meets a row or runs on
+    STRIP_SPACINGS."""
+    tangent = np.gradient(line, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1)
+    side = 1.0 if float((point - line[0]) @ normal[0]) >= 0 else -1.0
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    at = np.searchsorted(along, np.arange(0.0, min(along[-1], STRIP_SPACINGS * spacing), spacing / 2))
+    h, w = mask.shape
+    for q in line[at] + side * spacing / 2 * normal[at]:
+        x, y = np.rint(q).astype(int)
+        if not (0 <= x < w and 0 <= y < h) or mask[y, x]:
+            return False
+        if lane_ends.query(q)[0] < spacing:
+            return True
+    return False
 
 
 def _spacing(pieces: list[Row], shape) -> float:

@@ -27,13 +27,12 @@ from headland.mission.lane_path import (
     simplify,
     smooth,
 )
-from headland.mission.lanes import LanePairing, lane_order, lanes_to_skip
+from headland.mission.lanes import STRIP_SPACINGS, LanePairing, lane_order, lanes_to_skip
 from headland.mission.rover import RoverConfig
 
 # Legs are checked at points this far apart: the distance to the smoothed rows dips less than
 # a tenth of a pixel between them.
 CHECK_STEP_PX = 1.0
-MAX_WAY_OUT_SPACINGS = 30.0  # longest way out of a lane between two rows
 
 
 @dataclass
@@ -120,7 +119,7 @@ class _Field:
         cos, sin = np.cos(fan), np.sin(fan)
         p, h = np.asarray(start, float), _unit(np.asarray(heading, float))
         points, travelled = [p], 0.0
-        while travelled < MAX_WAY_OUT_SPACINGS * spacing_px:
+        while travelled < STRIP_SPACINGS * spacing_px:
             normal = np.array([-h[1], h[0]])
             left, right = (
                 row_beside(self.rows, p, normal, spacing_px),

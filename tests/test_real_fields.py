@@ -164,3 +164,17 @@ def test_a_way_out_along_the_last_row_stops_where_the_turn_fits(truth, tmp_path)
     result = plan_mask(DATA / "img107.png", tmp_path / "img107", lambda _: (xy, labels), gsd_m=0.15)
     assert score_route(result.route.legs, read_mask_png(DATA / "img107.png"), xy, labels).right
     assert result.route.passed, {k: c.detail for k, c in result.route.checks.items() if not c.passed}
+
+
+def test_a_detection_at_the_far_mouth_of_a_strip_leading_to_lanes_is_no_missed_lane(truth, detect, tmp_path):
+    """img112 mirrored, the shipped model's waypoints: the model marks a strip beyond a short row
+    where it opens onto the headland, 25 m from the two lanes' ends at the short row. That
+    waypoint marks those lanes' way out, not a lane the rows did not give: no_lane_missed passes."""
+    xy, labels = truth["img112"]
+    mask = read_mask_png(DATA / "img112.png")[:, ::-1]
+    xy = np.stack([mask.shape[1] - 1 - xy[:, 0], xy[:, 1]], 1)
+    path = tmp_path / "img112_mirrored.png"
+    cv2.imwrite(str(path), np.where(mask, 0, 255).astype(np.uint8))  # rows stored as 0, as in the set
+    result = plan_mask(path, tmp_path / "plan", detect, gsd_m=0.15)
+    assert score_route(result.route.legs, mask, xy, labels).right
+    assert result.route.checks["no_lane_missed"].passed, result.route.checks["no_lane_missed"].detail
