@@ -139,7 +139,7 @@ def _leads_to_a_lane(mask, line: np.ndarray, point: np.ndarray, lane_ends: cKDTr
         x, y = np.rint(q).astype(int)
         if not (0 <= x < w and 0 <= y < h) or mask[y, x]:
             return False
-        if lane_ends.query(q)[0] < spacing:
+        if lane_ends.query(q)[0] < spacing / 2:  # in this strip, not the next one
             return True
     return False
 

@@ -238,12 +238,9 @@ def test_a_waypoint_in_the_open_headland_is_a_stray_one_at_a_lane_mouth_is_a_mis
     # The same lane mouth, once the lane that starts there is taken away: a lane the rows did not give.
     mouth = xy[2]
     there = min(pairing.lanes, key=lambda lane: np.linalg.norm(lane.path_px - mouth, axis=1).min())
-    others = np.concatenate([lane.path_px for lane in pairing.lanes if lane is not there])
-    assert _marks_a_lane_not_found(mask, mouth, pairing.rows, cKDTree(others), pairing.spacing_px)
-    assert not _marks_a_lane_not_found(
-        mask,
-        mouth,
-        pairing.rows,
-        cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes])),
-        pairing.spacing_px,
-    )
+    others = [lane for lane in pairing.lanes if lane is not there]
+    paths = cKDTree(np.concatenate([lane.path_px for lane in others]))
+    ends = cKDTree([e for lane in others for e in (lane.start_px, lane.end_px)])
+    assert _marks_a_lane_not_found(mask, mouth, pairing.rows, paths, ends, pairing.spacing_px)
+    all_paths = cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes]))
+    assert not _marks_a_lane_not_found(mask, mouth, pairing.rows, all_paths, ends, pairing.spacing_px)
