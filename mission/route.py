@@ -197,7 +197,9 @@ def _inside(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
     edges = nxt - polygon
     rel = np.asarray(points, float)[:, None, :] - polygon[None]
     cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
-    return np.all(winding * cross >= 0, axis=1)
+    # On the fence is inside, to rounding: a turn that drives out as far as the fence allows
+    # starts on it (a micro-pixel either way).
+    return np.all(winding * cross >= -1e-6 * np.linalg.norm(edges, axis=1), axis=1)
 
 
 def _choose_start(pairing: LanePairing, order: list[int], rover: RoverConfig, home_px, shape):

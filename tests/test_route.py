@@ -2,6 +2,7 @@
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -11,7 +12,7 @@ from headland.mission.clearance import RowOutline
 from headland.mission.dubins import dubins_paths
 from headland.mission.lane_score import match_lanes, tolerance_px
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
-from headland.mission.route import _tightest_radius, plan_route
+from headland.mission.route import _inside, _room, _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
 from headland.models.fields import FieldConfig, generate_field
 
@@ -244,3 +245,18 @@ def test_a_waypoint_in_the_open_headland_is_a_stray_one_at_a_lane_mouth_is_a_mis
     assert _marks_a_lane_not_found(mask, mouth, pairing.rows, paths, ends, pairing.spacing_px)
     all_paths = cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes]))
     assert not _marks_a_lane_not_found(mask, mouth, pairing.rows, all_paths, ends, pairing.spacing_px)
+
+
+def test_a_turn_driven_out_as_far_as_the_fence_allows_is_inside_it():
+    """A turn starts as far out as the fence allows: that point lies on the fence, which counts as
+    inside (it came out a micro-pixel beyond in 45 % of random cases, and a right plan of img145,
+    enlarged 1.5x, said a route point was outside the fence)."""
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        fence = cv2.convexHull(rng.uniform(0, 800, (12, 2)).astype(np.float32)).reshape(-1, 2).astype(float)
+        centre = fence.mean(axis=0)
+        for angle in rng.uniform(0, 2 * np.pi, 10):
+            heading = np.array([np.cos(angle), np.sin(angle)])
+            edge = centre + _room(fence, centre, heading) * heading
+            assert _inside(fence, edge[None])[0]
+            assert not _inside(fence, (edge + 0.01 * heading)[None])[0]
