@@ -5,6 +5,8 @@ A labelled lane is a consecutive pair of rows of ``waypoints.csv`` (class 0 end,
 The route is right when every labelled lane is driven by exactly one lane leg whose two ends lie
 within max(8 px, half the row spacing) of the lane's two labelled ends, no lane leg matches no
 labelled lane (an invented lane), and no leg runs 1.5 px or more over row pixels.
+
+``pixel_width_px`` is the mask's own say on how wide a lane is, to set beside the plan's.
 """
 
 from __future__ import annotations
@@ -61,6 +63,24 @@ def px_over_rows(rows: np.ndarray, points_px: np.ndarray) -> float:
     h, w = rows.shape
     inside = (samples[:, 0] >= 0) & (samples[:, 0] < w) & (samples[:, 1] >= 0) & (samples[:, 1] < h)
     return float(np.count_nonzero(rows[samples[inside, 1], samples[inside, 0]])) * STEP_PX
+
+
+def pixel_width_px(rows: np.ndarray, points_px: np.ndarray, reach_px: float) -> float:
+    """Narrowest, along the path, of the free run of pixels on the line across each of its points
+    (from the first row pixel on one side to the first on the other; ``reach_px`` where open)."""
+    along = np.gradient(points_px, axis=0)
+    along /= np.maximum(np.linalg.norm(along, axis=1, keepdims=True), 1e-9)
+    across = np.stack([-along[:, 1], along[:, 0]], 1)
+    t = np.arange(0.0, reach_px, 0.25)
+    h, w = rows.shape
+    run = []
+    for sign in (1.0, -1.0):
+        q = np.rint(points_px[:, None] + sign * t[None, :, None] * across[:, None]).astype(int)
+        inside = (q[..., 0] >= 0) & (q[..., 0] < w) & (q[..., 1] >= 0) & (q[..., 1] < h)
+        row = np.zeros(q.shape[:2], bool)
+        row[inside] = rows[q[inside][:, 1], q[inside][:, 0]]
+        run.append(np.where(row.any(axis=1), t[np.argmax(row, axis=1)], reach_px))
+    return float((run[0] + run[1]).min())
 
 
 def match_lanes(ends: np.ndarray, lanes: np.ndarray, tol: float) -> np.ndarray:

@@ -415,7 +415,8 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
             # Past the lane's rows, a way out may still pass between other rows.
             gap = grid.outline.gap_width(way, 2 * grid.half_width_px)
             free = np.concatenate([free, grid.outline.free_width(way, lane.rows), gap])
-        route.lane_width_m[lane.index] = round(float(free.min()) * route.m_per_px, 3)
+        # Where the rows' outlines overlap they touch: no width, not a negative one.
+        route.lane_width_m[lane.index] = round(max(float(free.min()), 0.0) * route.m_per_px, 3)
         # A lane path is in the middle to within CENTRED_RESIDUAL_PX: a lane just as wide as
         # the rover needs that much more, or its own path is seen to touch.
         if free.min() < 2 * (touching_px + CENTRED_RESIDUAL_PX):

@@ -17,7 +17,7 @@ import pytest
 from headland.edge.labelled import read_mask_png, read_waypoints
 from headland.edge.plan import plan_mask
 from headland.mission.lane_path import densify
-from headland.mission.lane_score import labelled_lanes, match_lanes, score_route, tolerance_px
+from headland.mission.lane_score import labelled_lanes, match_lanes, pixel_width_px, score_route, tolerance_px
 from headland.mission.lanes import find_lanes
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-curved-dev"
@@ -119,20 +119,6 @@ def test_lanes_run_through_the_point_of_a_v_notch():
     assert hits[26:28].tolist() == [1, 1] and np.all(hits == 1), hits.tolist()
 
 
-def _widest_across(mask: np.ndarray, points_px: np.ndarray, reach_px: float) -> np.ndarray:
-    """At each point of a path, the most room (px, to the nearest row pixel) anywhere on the
-    line across it: where this is under half the rover, no rover of that width gets past."""
-    room = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    along = np.gradient(points_px, axis=0)
-    along /= np.maximum(np.linalg.norm(along, axis=1, keepdims=True), 1e-9)
-    across = np.stack([-along[:, 1], along[:, 0]], 1)
-    t = np.arange(-reach_px, reach_px + 0.01, 0.25)
-    q = np.rint(points_px[:, None] + t[None, :, None] * across[:, None]).astype(int)
-    q[..., 0] = q[..., 0].clip(0, mask.shape[1] - 1)
-    q[..., 1] = q[..., 1].clip(0, mask.shape[0] - 1)
-    return room[q[..., 1], q[..., 0]].max(axis=1)
-
-
 def test_a_lane_deep_in_the_field_leaves_through_the_strip_beyond_its_short_row(truth, tmp_path):
     """img108: labelled lanes 12 and 13 end at a short row deep inside the field, where the strip
     between the rows around it leads on 30 m to the headland. The ways out follow that strip to
@@ -151,9 +137,9 @@ def test_a_lane_deep_in_the_field_leaves_through_the_strip_beyond_its_short_row(
         ways = [
             leg.points_px for leg in result.route.legs if leg.lane == lane and leg.kind in ("entry", "exit")
         ]
-        widest = min(_widest_across(mask, densify(w, 1.0), 8.0).min() for w in ways)
-        assert 2 * widest * 0.15 < 1.0  # the rover (1.0 m) truly does not pass
-        assert abs(result.route.lane_width_m[lane] - 2 * widest * 0.15) < 0.1
+        pixels_m = min(pixel_width_px(mask, densify(w, 1.0), 20.0) for w in ways) * 0.15
+        assert pixels_m < 1.0  # the rover (1.0 m) truly does not pass
+        assert abs(result.route.lane_width_m[lane] - pixels_m) < 0.1
 
 
 def test_a_way_out_along_the_last_row_stops_where_the_turn_fits(truth, tmp_path):
