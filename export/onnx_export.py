@@ -25,7 +25,7 @@ import torch
 
 from headland.edge.grid import CELL
 from headland.edge.inference import FORMAT_VERSION, INPUT_NAME, OUTPUT_NAMES, ModelInfo, session_options
-from headland.export.graph import channel_mean_as_conv
+from headland.export.graph import channel_mean_as_conv, mish_one_pass_fewer, spatial_gate_space_to_depth
 from headland.export.parity import ParityCheck, ParityReport, compare
 from headland.export.wrapper import WaypointNetOnnx
 from headland.models.evaluate import CLUSTER_MIN_CONFIDENCE, SUPPRESSION_PX
@@ -41,6 +41,8 @@ MISH_FORMS = {
     True: "exp form (x * n / (n + 2), n = e (e + 2)): for onnxruntime",
     False: "ONNX Mish op: for OpenVINO, which fuses it into the convolutions (onnxruntime runs it slowly)",
 }
+MISH_REWRITE = "exp-form Mish as x / (1 + 2 / n), n = e (e + 2): six nodes, no Clip (export.graph)"
+MISH_REWRITTEN = "exp form (x / (1 + 2 / n), n = e (e + 2)): for onnxruntime"
 
 
 class BadInput(Exception):
@@ -142,8 +144,14 @@ def export_onnx(
     model_version: str | None = None,
     exp_mish: bool = True,
     check: ParityCheck = DEFAULT_CHECK,
+    rewrite: bool = True,
 ) -> ExportResult:
-    """Export, check and publish ``checkpoint`` as ``out``; raises BadInput or CheckFailed."""
+    """Export, check and publish ``checkpoint`` as ``out``; raises BadInput or CheckFailed.
+
+    ``rewrite``: apply the graph rewrites of :mod:`headland.export.graph` that suit the form
+    (``exp_mish``: Mish one pass fewer; the Mish op: the channel mean as a convolution; both: the
+    spatial gate on a space-to-depth); False
+    publishes the graph as torch traced it (the parity check is the same either way)."""
     checkpoint, out = Path(checkpoint), Path(out)
     _check_checkpoint(checkpoint)
     try:
@@ -158,14 +166,19 @@ def export_onnx(
     slow = SLOW_OPS & {node.op_type for node in proto.graph.node}
     if exp_mish and slow:
         raise CheckFailed(f"the exp-form Mish did not reach the graph: it still holds {sorted(slow)}")
-    rewrites = "none"
-    if not exp_mish and channel_mean_as_conv(proto):  # the OpenVINO form (export.graph says why)
-        rewrites = "CBAM channel mean as a 1x1 convolution of weight 1/C"
+    done = []  # export.graph says why each rewrite is there
+    if rewrite and exp_mish and mish_one_pass_fewer(proto):  # the onnxruntime form
+        done.append(MISH_REWRITE)
+    if rewrite and not exp_mish and channel_mean_as_conv(proto):  # the OpenVINO form
+        done.append("CBAM channel mean as a 1x1 convolution of weight 1/C")
+    if rewrite and (count := spatial_gate_space_to_depth(proto, INPUT_MULTIPLE)):  # both forms
+        done.append(f"CBAM spatial gate convolution on a 4x4 space-to-depth ({count} gates)")
+    rewrites = "; ".join(done) or "none"
     extras = {
         "opset": str(OPSET),
         "exporter": f"torch {torch.__version__}, onnx {onnx.__version__}",
         "input": f"{INPUT_NAME}: float32 (1, 1, H, W), 1 = crop row; H, W multiples of {INPUT_MULTIPLE}",
-        "mish": MISH_FORMS[exp_mish],
+        "mish": MISH_REWRITTEN if MISH_REWRITE in done else MISH_FORMS[exp_mish],
         "graph_rewrites": rewrites,
     }
     onnx.helper.set_model_props(proto, {**meta.to_metadata(), **extras})
@@ -210,6 +223,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep the ONNX Mish op (for the edge's 'openvino' engine) instead of the exp form",
     )
     parser.add_argument(
+        "--no-rewrites",
+        action="store_true",
+        help="publish the graph as torch traced it, without export.graph's rewrites (for comparison)",
+    )
+    parser.add_argument(
         "--check-data",
         type=Path,
         default=Path("../shared/data"),
@@ -227,6 +245,7 @@ def main(argv: list[str] | None = None) -> int:
             args.model_version,
             exp_mish=not args.mish_op,
             check=ParityCheck(data_root=args.check_data),
+            rewrite=not args.no_rewrites,
         )
     except BadInput as err:
         print(f"export-onnx: {err}", file=sys.stderr)

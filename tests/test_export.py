@@ -8,15 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+import onnxruntime as ort
 import pytest
 import torch
 from tiny_models import tiny_checkpoint
 
 from headland.edge.inference import FORMAT_VERSION, ModelInfo, WaypointModel
+from headland.export.graph import mish_one_pass_fewer, spatial_gate_space_to_depth
 from headland.export.onnx_export import OPSET, CheckFailed, export_onnx, main
 from headland.export.parity import ParityCheck, compare
 from headland.export.wrapper import WaypointNetOnnx
-from headland.models.network import WaypointNet
+from headland.models.network import ExpMish, WaypointNet
 
 DATA = Path(__file__).parents[2] / "shared" / "data"
 INFO = {"train_data": "no training: random weights", "generator_version": "1", "step": 0}
@@ -153,4 +155,80 @@ def test_mish_op_export_takes_the_channel_mean_as_a_convolution(exported, tmp_pa
     assert meta["graph_rewrites"].startswith("CBAM channel mean")
     default_model = onnx.load(str(default))
     assert sum(n.op_type == "ReduceMean" for n in default_model.graph.node) == 6
-    assert {p.key: p.value for p in default_model.metadata_props}["graph_rewrites"] == "none"
+    assert "channel mean" not in {p.key: p.value for p in default_model.metadata_props}["graph_rewrites"]
+
+
+def test_default_export_rewrites_mish_and_the_spatial_gates_and_no_rewrites_keeps_the_trace(
+    exported, tmp_path
+):
+    """The onnxruntime form: every Mish in six nodes without a Clip, the spatial gates of modules 1
+    and 2 on a 4x4 space-to-depth (module 3's side is a multiple of 2 only); --no-rewrites keeps
+    the graph as traced. Both agree with torch (the export's parity check passed for each)."""
+    checkpoint, default, _ = exported
+    model = onnx.load(str(default))
+    ops = [n.op_type for n in model.graph.node]
+    assert "Clip" not in ops and ops.count("Exp") == 14 and ops.count("Div") == 28
+    assert ops.count("SpaceToDepth") == ops.count("DepthToSpace") == 2
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert "Mish as x / (1 + 2 / n)" in meta["graph_rewrites"] and "(2 gates)" in meta["graph_rewrites"]
+    assert meta["mish"].startswith("exp form (x / (1 + 2 / n)")
+    plain = tmp_path / "plain.onnx"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([str(checkpoint), "--out", str(plain), "--no-rewrites", "--check-data", str(DATA)]) == 0
+    traced = onnx.load(str(plain))
+    ops = [n.op_type for n in traced.graph.node]
+    assert ops.count("Clip") == 14 and "SpaceToDepth" not in ops
+    assert {p.key: p.value for p in traced.metadata_props}["graph_rewrites"] == "none"
+    mask = (np.random.default_rng(3).random((1, 1, 208, 144)) < 0.1).astype(np.float32)
+    rewritten = WaypointModel(default).session.run(None, {"mask": mask})
+    for a, b in zip(rewritten, WaypointModel(plain).session.run(None, {"mask": mask}), strict=True):
+        np.testing.assert_allclose(a, b, atol=2e-6, rtol=1e-5)
+
+
+def test_mish_rewrite_keeps_the_far_ends(tmp_path):
+    """x / (1 + 2 / n) where exp overflows (n = inf: x) and underflows (n = 0: -0), as Mish does."""
+    x = torch.tensor(
+        [-1e4, -100.0, -88.0, -30.0, -3.0, -1e-3, 0.0, 1e-3, 0.5, 3.0, 15.0, 30.0, 88.0, 100.0, 1e4]
+    )
+    path = tmp_path / "mish.onnx"
+    torch.onnx.export(
+        ExpMish().eval(), (x.reshape(1, 1, 3, 5),), str(path), dynamo=True, opset_version=OPSET, verbose=False
+    )
+    model = onnx.load(str(path))
+    assert mish_one_pass_fewer(model) == 1 and "Clip" not in {n.op_type for n in model.graph.node}
+    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    (got,) = session.run(None, {session.get_inputs()[0].name: x.reshape(1, 1, 3, 5).numpy()})
+    want = torch.nn.functional.mish(x.double()).numpy()
+    np.testing.assert_allclose(got.ravel(), want, rtol=2e-7, atol=1e-30)
+    assert not np.isnan(got).any()
+
+
+@pytest.mark.parametrize(
+    "channels, k, shape", [(2, 7, (1, 2, 32, 48)), (2, 7, (1, 2, 4, 4)), (3, 5, (1, 3, 8, 12))]
+)
+def test_space_to_depth_gate_computes_the_same_convolution(channels, k, shape):
+    rng = np.random.default_rng(k)
+    weight = rng.standard_normal((1, channels, k, k)).astype(np.float32)
+    graph = onnx.helper.make_graph(
+        [
+            onnx.helper.make_node("Conv", ["x", "w"], ["c"], kernel_shape=[k, k], pads=[k // 2] * 4),
+            onnx.helper.make_node("Sigmoid", ["c"], ["y"]),
+        ],
+        "gate",
+        [onnx.helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [1, channels, "h", "w"])],
+        [onnx.helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1, 1, "h", "w"])],
+        [onnx.numpy_helper.from_array(weight, "w")],
+    )
+    model = onnx.helper.make_model(graph, opset_imports=[onnx.helper.make_opsetid("", OPSET)])
+    rewritten = onnx.ModelProto()
+    rewritten.CopyFrom(model)
+    assert spatial_gate_space_to_depth(rewritten, input_multiple=4) == 1
+    assert [n.op_type for n in rewritten.graph.node] == ["SpaceToDepth", "Conv", "Sigmoid", "DepthToSpace"]
+    onnx.checker.check_model(rewritten, full_check=True)
+    x = rng.standard_normal(shape).astype(np.float32)
+    runs = [
+        ort.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, {"x": x})[0]
+        for m in (model, rewritten)
+    ]
+    np.testing.assert_allclose(runs[1], runs[0], atol=1e-6, rtol=1e-5)
+    assert spatial_gate_space_to_depth(model, input_multiple=2) == 0  # a side of 2: no 4x4 blocks
