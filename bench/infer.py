@@ -1,7 +1,7 @@
 """Inference cost of the waypoint network on this machine: ours (onnxruntime, OpenVINO) against TF, torch.
 
     .venv/bin/python bench/infer.py [--checkpoint PATH] [--repeats 20] [--large-repeats 5]
-        [--tf-python /tmp/tfvenv/bin/python] [--head-to-head-only] [--rounds 3]
+        [--tf-python /tmp/tfvenv/bin/python] [--head-to-head-only] [--rounds 3] [--traced]
 
 First the head-to-head on one real 800x800 dev mask, at 1 and 2 threads: the edge's
 ``WaypointModel`` on onnxruntime (exp-form Mish) and, when ``openvino`` is installed, on OpenVINO
@@ -143,6 +143,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tf-python", type=Path, default=None, help="a Python with tensorflow: the TF side")
     parser.add_argument("--head-to-head-only", action="store_true", help="stop after the head-to-head")
     parser.add_argument("--rounds", type=int, default=3, help="alternated rounds of the head-to-head")
+    parser.add_argument(
+        "--traced",
+        action="store_true",
+        help="also time the graphs as torch traced them (export-onnx --no-rewrites) in the head-to-head",
+    )
     parser.add_argument("--edge-child", nargs=2, metavar=("MODEL", "MASK"), help=argparse.SUPPRESS)
     parser.add_argument("--engine-child", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -165,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
             args.tf_python,
             args.head_to_head_only,
             args.rounds,
+            args.traced,
         )
     print(
         f"load average at end {os.getloadavg()[0]:.2f} (other work on the machine slows every figure alike)"
@@ -250,14 +256,19 @@ def head_to_head(
     mask_path = work / "head-to-head.npy"
     np.save(mask_path, mask.astype(np.float32))
     engines = {"onnxruntime exp-Mish": (models["ort exp-Mish"], "onnxruntime")}
+    if "ort exp-Mish traced" in models:
+        engines["onnxruntime traced"] = (models["ort exp-Mish traced"], "onnxruntime")
     if has_openvino():
         engines["openvino Mish-op"] = (models["ort Softplus-Mish"], "openvino")
+        if "ort Softplus-Mish traced" in models:
+            engines["openvino traced"] = (models["ort Softplus-Mish traced"], "openvino")
     print(f"head-to-head, {source}: {rounds} rounds of alternated processes, {repeats} runs each")
     if not has_openvino():
         print("  (openvino not installed: the OpenVINO engine is skipped; pip install openvino)")
     if tf_python is None:
         print("  (TF side skipped: no --tf-python given, a Python with tensorflow)")
     print("  ms as median wall / least wall / median CPU time of the runs; 'vs TF' on each of the three")
+    print("  ('traced': the graph as torch traced it, without export.graph's rewrites)")
     header = f"{'threads':>7} {'engine':<22} {'forward ms':>20} {'fwd+decode+split ms':>20} {'vs TF':>16}"
     print(header)
     for threads in THREADS:
@@ -282,6 +293,13 @@ def head_to_head(
             label = f"TF {tf_runs[0]['tensorflow']} Keras"
             each = ", ".join(f"{run['ms']:.1f}" for run in tf_runs)
             note = f"(median forward per round: {each} ms; {tf_runs[0]['parameters']:,} parameters)"
+            if threads == THREADS[0]:
+                ours = count_macs(800)
+                same = "the same" if tf_runs[0].get("macs") == ours else "DIFFERENT"
+                print(
+                    f"  TF build: {tf_runs[0]['parameters']:,} parameters, {tf_runs[0].get('macs', 0):,} MAC "
+                    f"per 800x800 pass; ours: {ours:,} MAC ({same})"
+                )
             figures = f"{_three(tf_forward):>20} {_three(tf_detect):>20} {'1 / 1 / 1':>16}"
             print(f"{threads:>7} {label:<22} {figures}   {note}")
         for name, m in medians.items():
@@ -309,6 +327,7 @@ def bench(
     tf_python: Path | None = None,
     head_to_head_only: bool = False,
     rounds: int = 3,
+    traced: bool = False,
 ) -> None:
     import torch
 
@@ -321,11 +340,19 @@ def bench(
         "ort exp-Mish": export_onnx(checkpoint, work / "exp.onnx", check=quick).path,
         "ort Softplus-Mish": export_onnx(checkpoint, work / "plain.onnx", exp_mish=False, check=quick).path,
     }
+    if traced:
+        models["ort exp-Mish traced"] = export_onnx(
+            checkpoint, work / "exp-t.onnx", check=quick, rewrite=False
+        ).path
+        models["ort Softplus-Mish traced"] = export_onnx(
+            checkpoint, work / "plain-t.onnx", exp_mish=False, check=quick, rewrite=False
+        ).path
     head_to_head(models, work, repeats_800, tf_python, rounds)
     if head_to_head_only:
         return
     net, _ = load_weights(checkpoint)
 
+    models = {name: path for name, path in models.items() if not name.endswith("traced")}
     engines = ("torch eager", *models, *(("ov Mish-op",) if has_openvino() else ()))
     print(f"\n{'size':>5} {'engine':<18} {'threads':>7} {'ms/pass':>9} {'runs':>5}")
     forward_ms: dict[tuple[int, str, int], float] = {}

@@ -7,7 +7,9 @@ environment that has TensorFlow, which the project does not install. The layer s
 ``../shared/reference/model.md`` (72,818 parameters, checked), in NHWC as Keras builds it, with
 random weights (speed only); the forward pass runs under ``tf.function`` with the threads pinned.
 Prints one JSON line: ms per forward pass (median and least wall time, median process CPU time),
-the parameter count and the TF version.
+the parameter count, the multiply-accumulates of one pass (counted from the layers' shapes as
+bench/infer.py counts ours) and the TF version. ``--layers`` prints each convolution and dense
+layer first (kernel, stride, padding, output shape, MACs): the audit that the build is ours.
 """
 
 from __future__ import annotations
@@ -57,12 +59,46 @@ def build(tf, size: int):
     return tf.keras.Model(mask, [estimation, embedding])
 
 
+def layer_table(tf, model) -> tuple[list[dict], int]:
+    """Every Conv2D, Conv2DTranspose and Dense call of ``model``: its shapes and multiply-accumulates
+    (a transposed convolution scatters a full kernel from every input pixel; a dense layer counts
+    once per call, the CBAM MLP twice per module)."""
+    layers, rows, total = tf.keras.layers, [], 0
+    for layer in model.layers:
+        if not isinstance(layer, layers.Conv2D | layers.Conv2DTranspose | layers.Dense):
+            continue
+        kernel = tuple(layer.kernel.shape)
+        for node in layer._inbound_nodes:
+            (inp,), out = node.input_tensors, node.outputs[0]
+            if isinstance(layer, layers.Conv2DTranspose):
+                macs = _count(inp.shape) * kernel[0] * kernel[1] * kernel[2]
+            elif isinstance(layer, layers.Conv2D):
+                macs = _count(out.shape) * kernel[0] * kernel[1] * kernel[2]
+            else:
+                macs = _count(out.shape) * kernel[0]
+            total += macs
+            rows.append({
+                "layer": type(layer).__name__, "kernel": kernel, "strides": getattr(layer, "strides", None),
+                "padding": getattr(layer, "padding", None), "bias": layer.use_bias,
+                "output": tuple(out.shape[1:]), "macs": macs,
+            })  # fmt: skip
+    return rows, total
+
+
+def _count(shape) -> int:
+    n = 1
+    for d in shape[1:]:
+        n *= int(d)
+    return n
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--size", type=int, default=800)
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--mask", default=None, help=".npy (H, W) mask to run (default: random rows)")
+    parser.add_argument("--layers", action="store_true", help="print every conv / dense layer first")
     args = parser.parse_args()
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     import numpy as np
@@ -71,6 +107,10 @@ def main() -> None:
     tf.config.threading.set_intra_op_parallelism_threads(args.threads)
     tf.config.threading.set_inter_op_parallelism_threads(1)
     model = build(tf, args.size)
+    rows, macs = layer_table(tf, model)
+    if args.layers:
+        for row in rows:
+            print(json.dumps(row))
     if args.mask:
         x = np.load(args.mask).astype(np.float32).reshape(1, args.size, args.size, 1)
     else:
@@ -87,7 +127,7 @@ def main() -> None:
         times.append((time.perf_counter() - started) * 1000)
     print(json.dumps({
         "ms": statistics.median(times), "min_ms": min(times), "cpu_ms": statistics.median(cpu),
-        "parameters": int(model.count_params()),
+        "parameters": int(model.count_params()), "macs": macs,
         "expected_parameters": EXPECTED_PARAMETERS, "tensorflow": tf.__version__, "threads": args.threads,
     }))  # fmt: skip
 
