@@ -76,7 +76,24 @@ def _cmd_plan(args) -> int:
     )
     for name, check in report["checks"].items():
         print(f"  {'ok  ' if check['passed'] else 'FAIL'} {name}: {check['detail']}")
+    beyond = report["beyond_mask"]
+    if beyond["m"] > 0:
+        print(
+            f"  note: the route runs up to {beyond['m']:.1f} m past the mask's edge, on ground it does "
+            f"not show (the ways or turns of lanes {_runs(beyond['lanes'])}): see that the headland is there"
+        )
     return 0 if result.passed else 1
+
+
+def _runs(numbers: list[int]) -> str:
+    """[0, 1, 2, 5, 7, 8] -> "0-2, 5, 7-8"."""
+    runs: list[list[int]] = []
+    for n in numbers:
+        if runs and n == runs[-1][1] + 1:
+            runs[-1][1] = n
+        else:
+            runs.append([n, n])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
 
 
 def _positive_float(text: str) -> float:

@@ -201,6 +201,8 @@ def plan_mask(
             "lane_jump": route.lane_jump,
             "lane_order": route.order,
         },
+        # Where rows run to the image border the turns there are on ground the mask does not show.
+        "beyond_mask": dict(zip(("m", "lanes"), route.beyond_mask(rows.shape), strict=True)),
         "clearance_cm": {
             "lanes": {str(k): round(v * 100, 1) for k, v in sorted(route.lane_clearance_m.items())},
             "turns": [round(v * 100, 1) for v in route.turn_clearance_m],

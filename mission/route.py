@@ -75,6 +75,24 @@ class Route:
     def passed(self) -> bool:
         return all(c.passed for c in self.checks.values())
 
+    def beyond_mask(self, shape: tuple[int, int]) -> tuple[float, list[int]]:
+        """How far (m) the route runs past the edge of the mask (``shape``: its height, width), and
+        the lanes whose ways or turns do: where rows run to the image border, the rover turns on
+        ground the mask does not show, as far as the fence allows."""
+        h, w = shape
+        furthest, lanes = 0.0, set()
+        for k, leg in enumerate(self.legs):
+            p = np.asarray(leg.points_px, float)
+            past = np.max(
+                np.maximum.reduce([-0.5 - p[:, 0], -0.5 - p[:, 1], p[:, 0] - (w - 0.5), p[:, 1] - (h - 0.5)])
+            )
+            if past > 0:
+                furthest = max(furthest, float(past))
+                # A turn is the way into the next lane.
+                lane = leg.lane if leg.lane is not None else self.legs[k + 1].lane
+                lanes.add(int(lane))
+        return round(furthest * self.m_per_px, 2), sorted(lanes)
+
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / max(float(np.linalg.norm(v)), 1e-12)

@@ -7,7 +7,10 @@ that open onto the side of another block or a notch (img108, img114, img145).
 Skipped where ../shared/data is not beside the project.
 """
 
+import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -164,3 +167,38 @@ def test_a_detection_at_the_far_mouth_of_a_strip_leading_to_lanes_is_no_missed_l
     result = plan_mask(path, tmp_path / "plan", detect, gsd_m=0.15)
     assert score_route(result.route.legs, mask, xy, labels).right
     assert result.route.checks["no_lane_missed"].passed, result.route.checks["no_lane_missed"].detail
+
+
+def test_rows_cut_by_the_image_border_turn_past_it_and_the_plan_says_so(tmp_path):
+    """img40 (straight) cut at x = 600 px: its rows run to the image border, so no headland on that
+    side is in the mask. The turns there go as far as the fence allows, on ground the mask does not
+    show; the report and ``headland plan`` say how far and for which lanes."""
+    folder = DATA.parent / "real-straight-dev"
+    rows = read_mask_png(folder / "img40.png")
+    path = tmp_path / "img40_cut.png"
+    cv2.imwrite(str(path), np.where(rows[:, :600], 0, 255).astype(np.uint8))
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "headland.edge.cli",
+            "plan",
+            str(path),
+            "--gsd",
+            "0.15",
+            "--out",
+            str(tmp_path / "cut"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    report = json.loads((tmp_path / "cut" / "report.json").read_text())
+    beyond = report["beyond_mask"]
+    assert beyond["m"] > 2.0 and len(beyond["lanes"]) >= report["counts"]["lanes"] // 2, beyond
+    assert f"runs up to {beyond['m']:.1f} m past the mask's edge" in run.stdout
+    # The field as given keeps within a metre or two of its edge (its rows end 15-30 px in).
+    whole = plan_mask(
+        folder / "img40.png", tmp_path / "whole", lambda _: read_waypoints(folder)["img40"], gsd_m=0.15
+    )
+    assert whole.report["beyond_mask"]["m"] < 1.0
