@@ -21,7 +21,7 @@ from headland.mission.lane_path import polyline_length, row_beside
 from headland.mission.rows import STEP_PX, Row, find_rows, row_pieces
 
 RAY_STEP_PX = 1.0  # rows are drawn 3 px thick for the rays: a step of one cannot pass over one
-NEAR_PX = 40.0  # rays look this far first
+NEAR_PX = (16.0, 40.0)  # rays look this far first, then this far
 SAMPLE_EVERY = 2  # rays from every second centreline vertex (STEP_PX apart): about 4 px
 REACH_SPACINGS = 6.0  # a neighbour further than this across is another block, not a lane
 MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, not lanes
@@ -183,13 +183,16 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
         origin, normal = row.points_px[at], _normals(row.points_px)[at]
         sides = []
         for sign in (1.0, -1.0):
-            neighbour = _first_row_met(ids, origin, sign * normal, k + 1, 1.0, min(reach_px, NEAR_PX))
-            # Most rays meet a row within a few row spacings; only the others go on to the reach.
-            far = neighbour < 0
-            if far.any() and reach_px > NEAR_PX:
-                neighbour[far] = _first_row_met(
-                    ids, origin[far], sign * normal[far], k + 1, NEAR_PX, reach_px
-                )
+            # Most rays meet a row within a few row spacings; only the others go on, stage by stage
+            # (each on from where the last stopped, on the same steps), to the reach.
+            neighbour = np.full(len(at), -1)
+            start = 1.0
+            for stop in (*(s for s in NEAR_PX if s < reach_px), reach_px):
+                far = np.flatnonzero(neighbour < 0)
+                if not len(far):
+                    break
+                neighbour[far] = _first_row_met(ids, origin[far], sign * normal[far], k + 1, start, stop)
+                start = stop
             distance = np.full(len(at), np.inf)
             across = np.zeros((len(at), 2))
             for j in np.unique(neighbour[neighbour >= 0]):
