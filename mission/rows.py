@@ -160,24 +160,26 @@ def _pieces(mask: np.ndarray) -> list[np.ndarray]:
     graph = coo_matrix((weight, (src, dst)), shape=(n, n)).tocsr()
     count, label = connected_components(graph, directed=False)
     degree = np.bincount(src, minlength=n) + np.bincount(dst, minlength=n)
-    # Nodes of one branch made contiguous, so that each branch's graph is a cheap slice.
+    # Nodes of one branch made contiguous, so that each branch is a slice.
     order = np.argsort(label, kind="stable")
     bounds = np.searchsorted(label[order], np.arange(count + 1))
     graph = graph[order][:, order]
     points = np.stack([xs, ys], 1).astype(float)[order]
     degree = degree[order]
+    spans = [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b - a >= MIN_PIECE_PX]
+    if not spans:
+        return []
+    # Two sweeps, all branches at once (no path joins two): the far end of each branch from any of
+    # its ends, then everything by distance from it.
+    ends = [a + int(np.argmin(degree[a:b])) for a, b in spans]
+    reach = _finite(dijkstra(graph, directed=False, indices=ends, min_only=True))
+    fars = [a + int(np.argmax(reach[a:b])) for a, b in spans]
+    distance = _finite(dijkstra(graph, directed=False, indices=fars, min_only=True))
     pieces = []
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        if b - a < MIN_PIECE_PX:
+    for a, b in spans:
+        if distance[a:b].max() < MIN_PIECE_PX:
             continue
-        sub = graph[a:b, a:b]
-        end = int(np.argmin(degree[a:b]))
-        # Two sweeps: the far end of the branch from any end, then everything by distance from it.
-        far = int(np.argmax(_finite(dijkstra(sub, directed=False, indices=end))))
-        distance = _finite(dijkstra(sub, directed=False, indices=far))
-        if distance.max() < MIN_PIECE_PX:
-            continue
-        pieces.append(points[a:b][np.argsort(distance, kind="stable")])
+        pieces.append(points[a:b][np.argsort(distance[a:b], kind="stable")])
     return pieces
 
 
