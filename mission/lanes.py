@@ -28,6 +28,7 @@ MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, 
 HOLE_SAMPLES = 3  # rays in a row that may meet another row inside a lane (a stray piece)
 BLIND_SPACINGS = 4.0  # how long a lane may be wider than the reach and still be the same lane
 MAX_SPACING_PX = 100.0  # rows further apart are blocks of a field, not its row spacing
+SPACING_PIECES = 400  # the spacing is measured from this many of the longest row pieces at most
 MARK_SPACINGS = 1.0  # a waypoint marks a lane end within this many spacings of it
 STRIP_SPACINGS = 30.0  # longest free strip between two rows from a lane's end out to a headland
 
@@ -148,7 +149,9 @@ def _spacing(pieces: list[Row], shape) -> float:
     """Median distance between neighbouring rows, from rays square to the rows' pieces."""
     if len(pieces) < 2:
         return float("nan")
-    hits = _neighbours(pieces, shape, reach_px=MAX_SPACING_PX, every=4)
+    # The median needs no ray from every scrap of a big field: rays from its longest pieces.
+    longest = sorted(range(len(pieces)), key=lambda k: -len(pieces[k].points_px))[:SPACING_PIECES]
+    hits = _neighbours(pieces, shape, reach_px=MAX_SPACING_PX, every=4, sources=sorted(longest))
     d = np.concatenate([h[1][(h[0] >= 0) & np.isfinite(h[1])] for side in hits for h in side])
     return float(np.median(d)) if len(d) else float("nan")
 
@@ -168,17 +171,18 @@ def _samples(row: Row, every: int) -> np.ndarray:
     return np.unique(np.concatenate([np.arange(0, n, every), [n - 1]]))
 
 
-def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVERY):
-    """Per row, per side (+normal, -normal): the neighbour row met by each ray (-1: none), the
-    distance to that row's centreline (inf where the ray has passed that row's end and glances off
-    its tip) and the nearest point of it."""
+def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVERY, sources=None):
+    """Per row (of ``sources``, default all), per side (+normal, -normal): the neighbour row met by
+    each ray (-1: none), the distance to that row's centreline (inf where the ray has passed that
+    row's end and glances off its tip) and the nearest point of it."""
     h, w = shape
     ids = np.zeros((h, w), np.int32)
     for k, row in enumerate(rows):
         cv2.polylines(ids, [np.rint(row.points_px).astype(np.int32).reshape(-1, 1, 2)], False, k + 1, 3)
-    trees = [cKDTree(row.points_px) for row in rows]
+    trees: dict[int, cKDTree] = {}
     out = []
-    for k, row in enumerate(rows):
+    for k in range(len(rows)) if sources is None else sources:
+        row = rows[k]
         at = _samples(row, every)
         origin, normal = row.points_px[at], _normals(row.points_px)[at]
         sides = []
@@ -197,6 +201,8 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
             across = np.zeros((len(at), 2))
             for j in np.unique(neighbour[neighbour >= 0]):
                 mine = neighbour == j
+                if j not in trees:
+                    trees[j] = cKDTree(rows[j].points_px)
                 d, nearest = trees[j].query(origin[mine])
                 distance[mine] = np.where(_beyond_ends(rows[j], origin[mine]), np.inf, d)
                 across[mine] = rows[j].points_px[nearest]
