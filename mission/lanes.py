@@ -25,7 +25,7 @@ NEAR_PX = (16.0, 40.0)  # rays look this far first, then this far
 SAMPLE_EVERY = 2  # rays from every second centreline vertex (STEP_PX apart): about 4 px
 REACH_SPACINGS = 6.0  # a neighbour further than this across is another block, not a lane
 MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, not lanes
-HOLE_SAMPLES = 3  # rays in a row that may meet another row inside a lane (a stray piece)
+HOLE_SAMPLES = 3  # stretches of a row's view at most this many rays apart are next to each other
 BLIND_SPACINGS = 4.0  # how long a lane may be wider than the reach and still be the same lane
 MAX_SPACING_PX = 100.0  # rows further apart are blocks of a field, not its row spacing
 SPACING_PIECES = 400  # the spacing is measured from this many of the longest row pieces at most
@@ -241,17 +241,16 @@ def _beyond_ends(row: Row, points: np.ndarray) -> np.ndarray:
 
 def _runs(neighbour: np.ndarray, blind: int) -> list[tuple[int, int, int]]:
     """(neighbour, first, last) sample index of each stretch seeing one neighbour. Closed over:
-    up to HOLE_SAMPLES rays that meet another row, up to ``blind`` rays that meet none (a lane
-    wider than the reach there)."""
+    up to ``blind`` rays that meet no row (a lane wider than the reach there). A ray that meets
+    another row ends the stretch, so a stray piece in a lane splits this row's view of it; the
+    other row's view, merged with it in ``_lane_paths``, keeps the lane whole."""
     runs: list[list[int]] = []
     for i, j in enumerate(neighbour):
         if j < 0:
             continue
-        if runs and runs[-1][0] == j:
-            between = neighbour[runs[-1][2] + 1 : i]
-            if np.count_nonzero(between >= 0) <= HOLE_SAMPLES and len(between) <= blind:
-                runs[-1][2] = i
-                continue
+        if runs and runs[-1][0] == j and i - runs[-1][2] - 1 <= blind:
+            runs[-1][2] = i
+            continue
         runs.append([int(j), i, i])
     return [tuple(r) for r in runs]
 
