@@ -142,15 +142,7 @@ def mish_one_pass_fewer(model: onnx.ModelProto) -> int:
         return 0
     for name, value in ((two, 2.0), (one, 1.0)):
         graph.initializer.append(numpy_helper.from_array(np.array(value, np.float32), name))
-    nodes = []
-    for node in graph.node:
-        if id(node) in replaced:
-            nodes.extend(replaced[id(node)])
-        elif id(node) not in dropped:
-            nodes.append(node)
-    del graph.node[:]
-    graph.node.extend(nodes)
-    _drop_unused_initializers(model)
+    _splice(model, replaced, dropped)
     return len(replaced)
 
 
@@ -158,6 +150,20 @@ def _other(node: onnx.NodeProto, name: str) -> str:
     """The input of a two-input node that is not ``name`` ('' when both are)."""
     rest = [i for i in node.input if i != name]
     return rest[0] if len(rest) == 1 else ""
+
+
+def _splice(model: onnx.ModelProto, replaced: dict[int, list], dropped: set[int]) -> None:
+    """The graph's nodes in order, each node keyed (by id) in ``replaced`` swapped for its new
+    nodes and the ``dropped`` ones left out; initializers no node reads any more removed."""
+    nodes = []
+    for node in model.graph.node:
+        if id(node) in replaced:
+            nodes.extend(replaced[id(node)])
+        elif id(node) not in dropped:
+            nodes.append(node)
+    del model.graph.node[:]
+    model.graph.node.extend(nodes)
+    _drop_unused_initializers(model)
 
 
 def _drop_unused_initializers(model: onnx.ModelProto) -> None:
@@ -232,15 +238,7 @@ def spatial_gate_space_to_depth(model: onnx.ModelProto, input_multiple: int, blo
         replaced[id(node)] = nodes
     if not replaced:
         return 0
-    kept = []
-    for node in graph.node:
-        if id(node) in replaced:
-            kept.extend(replaced[id(node)])
-        elif id(node) not in dropped:
-            kept.append(node)
-    del graph.node[:]
-    graph.node.extend(kept)
-    _drop_unused_initializers(model)
+    _splice(model, replaced, dropped)
     return len(replaced)
 
 

@@ -7,6 +7,7 @@ that open onto the side of another block or a notch (img108, img114, img145).
 Skipped where ../shared/data is not beside the project.
 """
 
+import functools
 import json
 import re
 import subprocess
@@ -92,15 +93,21 @@ def test_lanes_opening_onto_a_notch_or_the_field_edge_are_reached_through_the_he
     assert result.route.checks["no_row_crossing"].passed, result.route.checks["no_row_crossing"].detail
 
 
-def test_lanes_run_to_where_the_rows_end_where_the_drawing_runs_the_row_ends_together():
-    """img99 (straight, rows 7.9 px apart): at the notch the drawn ends of neighbouring rows run
-    together; the rows' skeletons stop at the junction, 12-20 px short, and so did lanes 28-30."""
+@functools.cache
+def _img99_lanes():
+    """img99's lanes found with its labels, its labelled lanes, and which labelled lane each matches."""
     folder = DATA.parent / "real-straight-dev"
     xy, labels = read_waypoints(folder)["img99"]
     labelled = labelled_lanes(xy, labels)
     pairing = find_lanes(read_mask_png(folder / "img99.png"), xy, labels)
     ends = np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes])
-    matched = match_lanes(ends, labelled, tolerance_px(labelled))
+    return pairing, labelled, match_lanes(ends, labelled, tolerance_px(labelled))
+
+
+def test_lanes_run_to_where_the_rows_end_where_the_drawing_runs_the_row_ends_together():
+    """img99 (straight, rows 7.9 px apart): at the notch the drawn ends of neighbouring rows run
+    together; the rows' skeletons stop at the junction, 12-20 px short, and so did lanes 28-30."""
+    _, labelled, matched = _img99_lanes()
     hits = np.bincount(matched[matched >= 0], minlength=len(labelled))
     assert hits[28:31].tolist() == [1, 1, 1]
 
@@ -109,12 +116,7 @@ def test_lanes_run_through_the_point_of_a_v_notch():
     """img99 (straight): lanes 26 and 27 run past the point of a V-shaped notch, where their rows
     have gaps of 3-6 spacings open to the notch on one side; the labeller drives them through.
     Each gap has a row running beside it all along on one side (a row bridged first counts)."""
-    folder = DATA.parent / "real-straight-dev"
-    xy, labels = read_waypoints(folder)["img99"]
-    labelled = labelled_lanes(xy, labels)
-    pairing = find_lanes(read_mask_png(folder / "img99.png"), xy, labels)
-    ends = np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes])
-    matched = match_lanes(ends, labelled, tolerance_px(labelled))
+    pairing, labelled, matched = _img99_lanes()
     assert np.all(matched >= 0), (
         f"lanes between rows {[pairing.lanes[i].rows for i in np.flatnonzero(matched < 0)]}"
     )
