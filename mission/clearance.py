@@ -185,7 +185,9 @@ class RowOutline:
             found = (self._tree, self.edge_px) if self._tree is not None else None
         else:
             if row not in self._row_trees:
-                mine = self.edge_px[self._owner == row]
+                # Rows' points lie in row order: a slice, not a scan of the whole field's.
+                lo, hi = np.searchsorted(self._owner, [row, row + 1])
+                mine = self.edge_px[lo:hi]
                 self._row_trees[row] = (cKDTree(mine), mine) if len(mine) else None
             found = self._row_trees[row]
         if found is None or not len(points):
