@@ -24,6 +24,7 @@ REACH_ROW_WIDTHS = 1.5  # how far out from the centreline a row's edge is looked
 RASTER_ERROR_PX = 2.0  # distances to the drawn outline are this close to the exact ones
 CENTRED_PX = 0.5  # a point moved less than this is in the middle: the nearest edge points stay
 CENTRED_RESIDUAL_PX = 0.1  # ... to within this (a second pass moves 99 % of points by < 0.07 px)
+STRAY_PX = 2.0  # row pixels reaching this far past every row's outline are row the rows lost
 
 
 class RowOutline:
@@ -61,13 +62,21 @@ class RowOutline:
             edges.append(edge)
             owner.append(np.full(len(edge), k))
             cv2.fillPoly(canvas, [np.rint(edge * 8 + self._pad * 8).astype(np.int32)], 0, cv2.LINE_8, 3)
+        # Pixel centre to the nearest outline pixel's centre: the edge is half a pixel nearer.
+        self.coarse_px = cv2.distanceTransform(canvas, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) - 0.5
+        stray = _stray_pixels(mask, canvas, self.coarse_px, pad_px)
+        if len(stray):
+            # Obstacles all the same (a row's end its skeleton lost, a bush): the checks and the
+            # ways round must see every row pixel a rover would meet, not only the rows found.
+            canvas[stray[:, 1] + pad_px, stray[:, 0] + pad_px] = 0
+            self.coarse_px = cv2.distanceTransform(canvas, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) - 0.5
+            edges.append(_pixel_outline(stray))
+            owner.append(np.full(len(edges[-1]), len(rows)))  # after every row: no row's own
         self.edge_px = np.concatenate(edges) if edges else np.zeros((0, 2))
         self._owner = np.concatenate(owner) if owner else np.zeros(0, int)
         self._tree = cKDTree(self.edge_px) if len(self.edge_px) else None
         self._row_trees: dict[int, tuple[cKDTree, np.ndarray] | None] = {}
         self._inside = canvas == 0
-        # Pixel centre to the nearest outline pixel's centre: the edge is half a pixel nearer.
-        self.coarse_px = cv2.distanceTransform(canvas, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) - 0.5
         self.origin_px = np.array([-pad_px, -pad_px], float)  # mask pixel of the drawing's (0, 0)
 
     def clearance(self, points_px: np.ndarray, row: int | None = None) -> np.ndarray:
@@ -218,6 +227,28 @@ def _edge(line, tangent, normal, left, right) -> np.ndarray:
     return np.concatenate(
         [line + left[:, None] * normal, caps[0], (line - right[:, None] * normal)[::-1], caps[1]]
     )
+
+
+def _stray_pixels(mask: np.ndarray, canvas: np.ndarray, coarse_px: np.ndarray, pad_px: int) -> np.ndarray:
+    """(N, 2) x, y of the row pixels outside every drawn outline in pieces that reach STRAY_PX
+    or more past it: not a ragged edge the smoothing left out, but row no row accounts for."""
+    h, w = mask.shape
+    inner = (slice(pad_px, pad_px + h), slice(pad_px, pad_px + w))
+    left = mask & (canvas[inner] != 0)
+    far = left & (coarse_px[inner] >= STRAY_PX)
+    if not far.any():
+        return np.zeros((0, 2), int)
+    _, piece = cv2.connectedComponents(left.astype(np.uint8), connectivity=8)
+    keep = np.isin(piece, np.unique(piece[far]))
+    y, x = np.nonzero(keep)
+    return np.stack([x, y], 1)
+
+
+def _pixel_outline(pixels: np.ndarray) -> np.ndarray:
+    """Points on the edges of these pixels (corners and mid-sides), for exact distances to them:
+    from 2 px away, the nearest of them is within 0.02 px of the nearest point of the pixels."""
+    offsets = np.array([(dx, dy) for dx in (-0.5, 0.0, 0.5) for dy in (-0.5, 0.0, 0.5) if dx or dy])
+    return np.unique((pixels[:, None, :] + offsets[None]).reshape(-1, 2), axis=0)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

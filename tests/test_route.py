@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from headland.edge.spacing import row_width_px
 from headland.mission.clearance import RowOutline
 from headland.mission.dubins import dubins_paths
-from headland.mission.lane_score import match_lanes, tolerance_px
+from headland.mission.lane_score import OVER_ROW_PX, match_lanes, px_over_rows, tolerance_px
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
 from headland.mission.route import _inside, _room, _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
@@ -260,3 +260,22 @@ def test_a_turn_driven_out_as_far_as_the_fence_allows_is_inside_it():
             edge = centre + _room(fence, centre, heading) * heading
             assert _inside(fence, edge[None])[0]
             assert not _inside(fence, (edge + 0.01 * heading)[None])[0]
+
+
+def test_row_pixels_no_row_accounts_for_are_seen_by_the_checks_and_kept_off():
+    """A bush (or a row's end the skeleton lost) in the headland, where the first turn went: no row
+    is found there, yet the rover would meet it. Before, the outline had only the rows found: the
+    plan drove over it and every check passed."""
+    mask, xy, labels = _drawn_rows(spacing_px=16, width_px=4)
+    m_per_px, rover = 0.15, RoverConfig(width_m=0.6)
+    clean = plan_route(mask, find_lanes(mask, xy, labels), m_per_px, rover)
+    turn = next(leg for leg in clean.legs if leg.kind == "turn")
+    bush = turn.points_px[len(turn.points_px) // 2]
+    cv2.circle(mask.view(np.uint8), tuple(int(v) for v in np.rint(bush)), 3, 1, -1)
+    pairing = find_lanes(mask, xy, labels)
+    outline = RowOutline(pairing.rows, mask, pairing.row_width_px, pairing.spacing_px, pad_px=10)
+    assert outline.clearance(bush[None])[0] < 0  # inside it
+    route = plan_route(mask, pairing, m_per_px, rover)
+    over = [px_over_rows(mask, leg.points_px) for leg in route.legs]
+    assert max(over) < OVER_ROW_PX or not route.checks["no_row_crossing"].passed
+    assert route.passed  # the headland has room to turn round it
