@@ -64,7 +64,7 @@ def run_set(folder: Path, source: str, out: Path, detect_model) -> dict:
             figures["labelled"] += len(xy) // 2
             wrong.append(f"{name} (no plan: {err})")
             continue
-        score = score_route(result.route.legs, read_mask_png(folder / f"{name}.png"), xy, labels)
+        score = score_route(result.legs_in_file_px(), read_mask_png(folder / f"{name}.png"), xy, labels)
         figures["labelled"] += score.labelled
         figures["driven"] += score.driven
         figures["invented"] += score.invented

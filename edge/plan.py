@@ -18,7 +18,7 @@ import shutil
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +34,7 @@ from headland.mission.lane_mouths import refine_positions
 from headland.mission.lanes import find_lanes
 from headland.mission.mission_items import fence_items, mission_items
 from headland.mission.preview import render_preview, write_preview
-from headland.mission.route import Route, plan_route
+from headland.mission.route import Leg, Route, plan_route
 from headland.mission.rover import RoverConfig
 
 # The shipped model lies beside the training code; locating the file imports nothing from there.
@@ -59,6 +59,13 @@ class PlanResult:
     @property
     def passed(self) -> bool:
         return self.route.passed
+
+    def legs_in_file_px(self) -> list[Leg]:
+        """The route's legs in the mask file's pixels (those of its labels): a field whose rows
+        lie far apart is planned on a coarser working grid that covers the file's extent exactly."""
+        grid = self.report["working_resolution"]
+        scale = np.divide(grid["file_shape_px"], grid["shape_px"])  # file pixels per working pixel, x, y
+        return [replace(leg, points_px=(leg.points_px + 0.5) * scale - 0.5) for leg in self.route.legs]
 
 
 @contextmanager

@@ -130,7 +130,8 @@ class _Field:
         The rover drives on in steps, each turning no more than its turning radius allows, the way
         that keeps most room from the rows a half spacing ahead, until no row is within a spacing
         on either side (past ``max_px``, until one side is open); then ``extra_px`` further,
-        straight. Where straight on keeps the rover near the middle, it goes straight on."""
+        straight. Where straight on keeps the rover near the middle, it goes straight on. It stops
+        short of the fence by a turning radius and ``extra_px``, room left to turn."""
         step = 2.0
         turn = min(step / max(radius_px, 1e-9), np.radians(20))
         fan = np.linspace(-turn, turn, 5)
@@ -146,6 +147,9 @@ class _Field:
             # Past ``max_px`` only between two rows: a lane that ends deep inside the field, at a
             # row shorter than those around it, opens into a strip that leads out to a headland.
             if not (left or right) or (travelled >= max_px and not (left and right)):
+                break
+            # Beside one long row out to the fence (a wide orchard's outer lane): turn here.
+            if _room(self.fence, p, h) < radius_px + extra_px + step:
                 break
             options = np.stack([cos * h[0] - sin * h[1], sin * h[0] + cos * h[1]], 1)
             room = self.outline.coarse_clearance(p + 0.5 * spacing_px * options)
