@@ -25,6 +25,13 @@ taps of the 3x3 blocks have weight 0). Measured at 800x800, 1 thread, alternated
 0.90x, OpenVINO 0.93-0.95x; outputs within 1.1 % of the export tolerance. Applied where the gate's
 input side is a multiple of 4 for every input size (modules 1 and 2; module 3 is at a 1/8 of the
 input, a multiple of 2 only), to both exports.
+
+With ``split_concat`` the gate's input, ``Concat`` of the channel mean and max, is not built: each
+of the two is space-to-depth'd alone and convolved with its own share of the weight, and the two
+convolutions are added (the same sum of products, grouped in two). OpenVINO runs that Concat in a
+reference kernel (1.4 of 46 ms at 800x800, 1 thread) and fuses the Add into the second
+convolution: forward 0.98x (three alternated runs: 0.94, 0.977, 0.982). onnxruntime gains nothing
+(0.996x), so it is applied to the ``--mish-op`` (OpenVINO) export only.
 """
 
 from __future__ import annotations
@@ -173,11 +180,15 @@ def _drop_unused_initializers(model: onnx.ModelProto) -> None:
     model.graph.initializer.extend(kept)
 
 
-def spatial_gate_space_to_depth(model: onnx.ModelProto, input_multiple: int, block: int = 4) -> int:
+def spatial_gate_space_to_depth(
+    model: onnx.ModelProto, input_multiple: int, block: int = 4, split_concat: bool = False
+) -> int:
     """Rewrite every bias-free ``Conv`` from C channels to 1 with an odd k x k kernel (k > 1), stride 1 and
     "same" padding, whose input side is a multiple of ``block`` for every input side that is a
     multiple of ``input_multiple``, as SpaceToDepth -> Conv -> DepthToSpace (a ``Sigmoid`` that
-    alone reads its output goes before the DepthToSpace); in place, returns how many."""
+    alone reads its output goes before the DepthToSpace); in place, returns how many.
+    ``split_concat``: where the input is a channel ``Concat`` of C one-channel tensors that only this
+    Conv reads, SpaceToDepth -> Conv each of them (weight channel c for part c) and Add the C."""
     graph = model.graph
     smallest = _smallest_spatial_shapes(model, input_multiple)
     constants = {init.name: init for init in graph.initializer}
@@ -185,6 +196,7 @@ def spatial_gate_space_to_depth(model: onnx.ModelProto, input_multiple: int, blo
     for node in graph.node:
         for name in node.input:
             users.setdefault(name, []).append(node)
+    producers = {name: node for node in graph.node for name in node.output}
     outputs = {o.name for o in graph.output}
     replaced: dict[int, list[onnx.NodeProto]] = {}
     dropped: set[int] = set()
@@ -208,25 +220,39 @@ def spatial_gate_space_to_depth(model: onnx.ModelProto, input_multiple: int, blo
         )
         if not same or side[0] % block or side[1] % block:
             continue
-        blocks, reach = _space_to_depth_weight(weight, block)
         after = users.get(node.output[0], [])
         sigmoid = after[0] if len(after) == 1 and after[0].op_type == "Sigmoid" else None
         if node.output[0] in outputs:
             sigmoid = None
         p = f"{node.name or node.output[0]}_s2d"
-        graph.initializer.append(numpy_helper.from_array(blocks, f"{p}_weight"))
-        nodes = [
-            helper.make_node("SpaceToDepth", [node.input[0]], [f"{p}_in"], name=f"{p}_in", blocksize=block),
-            helper.make_node(
-                "Conv",
-                [f"{p}_in", f"{p}_weight"],
-                [f"{p}_conv"],
-                name=f"{p}_conv",
-                kernel_shape=list(blocks.shape[2:]),
-                pads=[reach] * 4,
-            ),
-        ]
-        last = f"{p}_conv"
+        concat = _one_channel_concat(node, producers, users, outputs, weight.shape[1]) if split_concat else None
+        if concat is None:
+            parts = [(node.input[0], weight, "")]
+        else:
+            parts = [(name, weight[:, c : c + 1], f"_{c}") for c, name in enumerate(concat.input)]
+            dropped.add(id(concat))
+        nodes, sums = [], []
+        for source, part_weight, tag in parts:
+            blocks, reach = _space_to_depth_weight(part_weight, block)
+            graph.initializer.append(numpy_helper.from_array(blocks, f"{p}_weight{tag}"))
+            nodes += [
+                helper.make_node(
+                    "SpaceToDepth", [source], [f"{p}_in{tag}"], name=f"{p}_in{tag}", blocksize=block
+                ),
+                helper.make_node(
+                    "Conv",
+                    [f"{p}_in{tag}", f"{p}_weight{tag}"],
+                    [f"{p}_conv{tag}"],
+                    name=f"{p}_conv{tag}",
+                    kernel_shape=list(blocks.shape[2:]),
+                    pads=[reach] * 4,
+                ),
+            ]
+            sums.append(f"{p}_conv{tag}")
+        last = sums[0]
+        for c, term in enumerate(sums[1:], start=1):
+            nodes.append(helper.make_node("Add", [last, term], [f"{p}_sum_{c}"], name=f"{p}_sum_{c}"))
+            last = f"{p}_sum_{c}"
         if sigmoid is not None:
             nodes.append(helper.make_node("Sigmoid", [last], [f"{p}_sigmoid"], name=f"{p}_sigmoid"))
             last = f"{p}_sigmoid"
@@ -240,6 +266,24 @@ def spatial_gate_space_to_depth(model: onnx.ModelProto, input_multiple: int, blo
         return 0
     _splice(model, replaced, dropped)
     return len(replaced)
+
+
+def _one_channel_concat(
+    conv: onnx.NodeProto,
+    producers: dict[str, onnx.NodeProto],
+    users: dict[str, list[onnx.NodeProto]],
+    outputs: set[str],
+    channels: int,
+) -> onnx.NodeProto | None:
+    """The ``Concat`` over axis 1 of ``channels`` tensors (so one channel each) that makes the input
+    of ``conv`` and is read by nothing else; None when the input is anything else."""
+    concat = producers.get(conv.input[0])
+    if concat is None or concat.op_type != "Concat" or len(concat.input) != channels:
+        return None
+    axis = {a.name: helper.get_attribute_value(a) for a in concat.attribute}.get("axis")
+    if axis not in (1, -3) or len(users.get(concat.output[0], [])) != 1 or concat.output[0] in outputs:
+        return None
+    return concat
 
 
 def _space_to_depth_weight(weight: np.ndarray, block: int) -> tuple[np.ndarray, int]:

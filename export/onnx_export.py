@@ -149,8 +149,8 @@ def export_onnx(
     """Export, check and publish ``checkpoint`` as ``out``; raises BadInput or CheckFailed.
 
     ``rewrite``: apply the graph rewrites of :mod:`headland.export.graph` that suit the form
-    (``exp_mish``: Mish one pass fewer; the Mish op: the channel mean as a convolution; both: the
-    spatial gate on a space-to-depth); False
+    (``exp_mish``: Mish one pass fewer; the Mish op: the channel mean as a convolution and the
+    spatial gate's Concat split; both: the spatial gate on a space-to-depth); False
     publishes the graph as torch traced it (the parity check is the same either way)."""
     checkpoint, out = Path(checkpoint), Path(out)
     _check_checkpoint(checkpoint)
@@ -171,8 +171,10 @@ def export_onnx(
         done.append(MISH_REWRITE)
     if rewrite and not exp_mish and channel_mean_as_conv(proto):  # the OpenVINO form
         done.append("CBAM channel mean as a 1x1 convolution of weight 1/C")
-    if rewrite and (count := spatial_gate_space_to_depth(proto, INPUT_MULTIPLE)):  # both forms
-        done.append(f"CBAM spatial gate convolution on a 4x4 space-to-depth ({count} gates)")
+    # Both forms; the OpenVINO form also without the Concat of the gate's input.
+    if rewrite and (count := spatial_gate_space_to_depth(proto, INPUT_MULTIPLE, split_concat=not exp_mish)):
+        split = "" if exp_mish else ", its mean and max convolved apart and added"
+        done.append(f"CBAM spatial gate convolution on a 4x4 space-to-depth ({count} gates{split})")
     rewrites = "; ".join(done) or "none"
     extras = {
         "opset": str(OPSET),

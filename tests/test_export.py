@@ -135,9 +135,10 @@ def test_wrapper_keeps_the_checkpoint_outputs(tmp_path):
             torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
 
 
-def test_mish_op_export_takes_the_channel_mean_as_a_convolution(exported, tmp_path):
+def test_mish_op_export_takes_the_channel_mean_as_a_convolution_and_splits_the_gate_concat(exported, tmp_path):
     """The OpenVINO form: CBAM's per-pixel channel mean is a 1x1 Conv (weight 1/C), the pooled mean
-    of the channel gate stays a ReduceMean; the default export keeps every ReduceMean."""
+    of the channel gate stays a ReduceMean, the spatial gates of modules 1 and 2 read the mean and
+    max without a Concat; the default export keeps every ReduceMean and Concat."""
     checkpoint, default, _ = exported
     out = tmp_path / "mish-op.onnx"
     with contextlib.redirect_stdout(io.StringIO()):
@@ -153,8 +154,13 @@ def test_mish_op_export_takes_the_channel_mean_as_a_convolution(exported, tmp_pa
         assert weights[node.input[1]].shape == (1, 16, 1, 1) and np.all(weights[node.input[1]] == 1 / 16)
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta["graph_rewrites"].startswith("CBAM channel mean")
+    # Modules 1 and 2: the gate's mean and max each on its own space-to-depth, no Concat between.
+    ops = [n.op_type for n in model.graph.node]
+    assert ops.count("SpaceToDepth") == 4 and ops.count("DepthToSpace") == 2
+    assert "(2 gates, its mean and max convolved apart and added)" in meta["graph_rewrites"]
     default_model = onnx.load(str(default))
     assert sum(n.op_type == "ReduceMean" for n in default_model.graph.node) == 6
+    assert ops.count("Concat") == [n.op_type for n in default_model.graph.node].count("Concat") - 2
     assert "channel mean" not in {p.key: p.value for p in default_model.metadata_props}["graph_rewrites"]
 
 
@@ -201,6 +207,52 @@ def test_mish_rewrite_keeps_the_far_ends(tmp_path):
     want = torch.nn.functional.mish(x.double()).numpy()
     np.testing.assert_allclose(got.ravel(), want, rtol=2e-7, atol=1e-30)
     assert not np.isnan(got).any()
+
+
+def _run(model: onnx.ModelProto, x: np.ndarray) -> np.ndarray:
+    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    return session.run(None, {"x": x})[0]
+
+
+def test_space_to_depth_gate_can_leave_out_the_concat_of_mean_and_max():
+    """CBAM's gate input Concat(mean, max) split: each part on its own space-to-depth and its own
+    share of the weight, the two convolutions added; the same gate, and a Concat read by another
+    node is kept."""
+    rng = np.random.default_rng(5)
+    weight = rng.standard_normal((1, 2, 7, 7)).astype(np.float32)
+    nodes = [
+        onnx.helper.make_node("ReduceMean", ["x", "axis"], ["mean"], keepdims=1),
+        onnx.helper.make_node("ReduceMax", ["x", "axis"], ["max"], keepdims=1),
+        onnx.helper.make_node("Concat", ["mean", "max"], ["pooled"], axis=1),
+        onnx.helper.make_node("Conv", ["pooled", "w"], ["c"], kernel_shape=[7, 7], pads=[3] * 4),
+        onnx.helper.make_node("Sigmoid", ["c"], ["y"]),
+    ]
+    initializers = [
+        onnx.numpy_helper.from_array(weight, "w"),
+        onnx.numpy_helper.from_array(np.array([1], np.int64), "axis"),
+    ]
+    x_info = onnx.helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [1, 16, "h", "w"])
+    y_info = onnx.helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1, 1, "h", "w"])
+    model = onnx.helper.make_model(
+        onnx.helper.make_graph(nodes, "gate", [x_info], [y_info], initializers),
+        opset_imports=[onnx.helper.make_opsetid("", OPSET)],
+    )
+    rewritten = onnx.ModelProto()
+    rewritten.CopyFrom(model)
+    assert spatial_gate_space_to_depth(rewritten, input_multiple=4, split_concat=True) == 1
+    ops = [n.op_type for n in rewritten.graph.node]
+    assert ops == [
+        "ReduceMean", "ReduceMax", "SpaceToDepth", "Conv", "SpaceToDepth", "Conv", "Add", "Sigmoid",
+        "DepthToSpace",
+    ]  # fmt: skip
+    onnx.checker.check_model(rewritten, full_check=True)
+    x = rng.standard_normal((1, 16, 24, 40)).astype(np.float32)
+    np.testing.assert_allclose(_run(rewritten, x), _run(model, x), atol=1e-6, rtol=1e-5)
+
+    model.graph.node.append(onnx.helper.make_node("Identity", ["pooled"], ["seen"]))
+    model.graph.output.append(onnx.helper.make_tensor_value_info("seen", onnx.TensorProto.FLOAT, None))
+    assert spatial_gate_space_to_depth(model, input_multiple=4, split_concat=True) == 1
+    assert [n.op_type for n in model.graph.node].count("Concat") == 1  # read beyond the gate: kept
 
 
 @pytest.mark.parametrize(
