@@ -17,6 +17,10 @@ FENCE = (200, 60, 200)
 START = (0, 200, 255)
 INFERRED = (40, 40, 40)
 FAILED = (0, 0, 230)
+# Drawn at most at the working grid's own pixels: a larger canvas adds no detail of the mask, and
+# PNG encoding grows with the pixels (the bundled example's 800 px field at twice its pixels, the
+# old limit: render + write 27 ms of the plan's write stage, 10 ms at its own).
+MAX_SCALE = 1.0
 
 
 def render_preview(
@@ -27,7 +31,8 @@ def render_preview(
     inferred_px: np.ndarray | None = None,
     max_side: int = 1600,
 ) -> np.ndarray:
-    """A BGR image of the plan; the canvas grows to hold turns and fence beyond the mask.
+    """A BGR image of the plan; the canvas grows to hold turns and fence beyond the mask, drawn at
+    the mask's pixels or, past ``max_side``, smaller.
 
     Detected waypoints are filled dots; lane ends the planner inferred (lanes the detector missed,
     completed from their neighbours) are rings, so a person sees which lanes to double-check."""
@@ -37,7 +42,7 @@ def render_preview(
         extent += [leg.points_px for leg in route.legs] + [route.fence_px]
     pts = np.concatenate(extent)
     lo, hi = np.floor(pts.min(axis=0)) - 10, np.ceil(pts.max(axis=0)) + 10
-    scale = min(1.0 * max_side / max(hi - lo), 2.0)
+    scale = min(max_side / max(hi - lo), MAX_SCALE)
     size = np.ceil((hi - lo) * scale).astype(int)
     image = np.full((size[1], size[0], 3), 255, np.uint8)
 

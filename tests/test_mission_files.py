@@ -17,6 +17,7 @@ from headland.mission import files
 from headland.mission.items import Command
 from headland.mission.lane_mouths import refine_positions
 from headland.mission.lanes import find_lanes
+from headland.mission.preview import render_preview
 from headland.mission.rover import RoverConfig
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "vineyard.tif"
@@ -51,6 +52,20 @@ def test_the_plan_passes_its_checks_and_reports_them(planned):
     )
     preview = cv2.imread(str(result.out_dir / "preview.png"))
     assert preview is not None and preview.shape[0] > 400
+
+
+def test_the_preview_is_drawn_at_the_masks_pixels_never_larger(planned):
+    """Canvas = the mask and what the route and fence reach beyond it, plus a margin, one canvas
+    pixel a mask pixel; a mask wider than max_side is drawn smaller."""
+    result, field, _ = planned
+    rows = read_mask(EXAMPLE).rows
+    route = result.route
+    reach = np.concatenate([[[0, 0], rows.shape[::-1]], *(leg.points_px for leg in route.legs), route.fence_px])
+    extent = np.ceil(reach.max(axis=0)) - np.floor(reach.min(axis=0)) + 20
+    image = render_preview(rows, field.waypoints, field.labels, route)
+    assert image.shape[1::-1] == tuple(extent.astype(int))
+    small = render_preview(rows, field.waypoints, field.labels, route, max_side=400)
+    assert max(small.shape[:2]) == 400
 
 
 def test_plan_file_has_the_fields_qgroundcontrol_reads(planned):
