@@ -204,7 +204,7 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
                 if j not in trees:
                     trees[j] = cKDTree(rows[j].points_px)
                 d, nearest = trees[j].query(origin[mine])
-                distance[mine] = np.where(_beyond_ends(rows[j], origin[mine]), np.inf, d)
+                distance[mine] = np.where(_beyond_ends(rows[j], origin[mine], nearest), np.inf, d)
                 across[mine] = rows[j].points_px[nearest]
             sides.append((neighbour, distance, across))
         out.append(sides)
@@ -228,14 +228,16 @@ def _first_row_met(
     return np.where(other[rows, first], seen[rows, first] - 1, -1)
 
 
-def _beyond_ends(row: Row, points: np.ndarray) -> np.ndarray:
-    """Which points lie beyond either end of ``row``: past the line square to the row there."""
+def _beyond_ends(row: Row, points: np.ndarray, nearest: np.ndarray) -> np.ndarray:
+    """Which points lie beyond either end of ``row``: nearest to that end's vertex (``nearest``:
+    each point's nearest vertex) and past the line square to the row there. (A row whose end
+    hooks round has that line across the next row: beside the hook is not beyond it.)"""
     line = row.points_px
     back = min(3, len(line) - 1)
     out = np.zeros(len(points), bool)
-    for end, inner in ((line[0], line[back]), (line[-1], line[-1 - back])):
+    for end, inner, at in ((line[0], line[back], 0), (line[-1], line[-1 - back], len(line) - 1)):
         outward = (end - inner) / max(float(np.linalg.norm(end - inner)), 1e-9)
-        out |= (points - end) @ outward > 0
+        out |= (nearest == at) & ((points - end) @ outward > 0)
     return out
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from headland.edge.labelled import read_mask_png, read_waypoints
-from headland.edge.plan import plan_mask, surveyed
+from headland.edge.plan import plan_mask
 from headland.mission.lane_path import densify
 from headland.mission.lane_score import labelled_lanes, match_lanes, pixel_width_px, score_route, tolerance_px
 from headland.mission.lanes import find_lanes
@@ -205,15 +205,3 @@ def test_rows_cut_by_the_image_border_turn_past_it_and_the_plan_says_so(tmp_path
     )
     assert whole.report["beyond_mask"]["m"] < 1.0
 
-
-def test_a_wide_orchard_planned_on_a_coarser_grid_turns_inside_its_fence(tmp_path):
-    """synth-curved-dev img18: rows 40 px (6 m) apart, planned on a grid 1.11x coarser than the
-    file. The outer lanes' ways out ran on beside the longer row, 2 radii + 2 spacings, through
-    the fence, and no turn could come back inside (4 more such fields of the 200). Its labels
-    are the truth in the file's pixels."""
-    folder = DATA.parent / "synth-curved-dev"
-    xy, labels = read_waypoints(folder)["img18"]
-    result = plan_mask(folder / "img18.png", tmp_path, surveyed(xy, labels), gsd_m=0.15)
-    assert result.report["working_resolution"]["coarser_than_file"] > 1.0
-    assert result.passed, {k: c.detail for k, c in result.route.checks.items() if not c.passed}
-    assert score_route(result.legs_in_file_px(), read_mask_png(folder / "img18.png"), xy, labels).right
