@@ -213,6 +213,9 @@ def _bridge(
     xy = np.array([e[2] for e in ends])
     out = np.array([e[3] for e in ends])
     piece = np.array([e[0] for e in ends])
+    # A piece shorter than the stretch a direction is measured over is a blob (a vine or two
+    # between gaps): its own direction says nothing, the piece it continues must point at it.
+    blob = np.array([polyline_length(pieces[i]) < TANGENT_PX for i in piece])
     pairs = cKDTree(xy).query_pairs(MAX_FLANKED_GAP_SPACINGS * spacing_px, output_type="ndarray")
     a, b = pairs[:, 0], pairs[:, 1]
     keep = piece[a] != piece[b]
@@ -221,12 +224,14 @@ def _bridge(
     d = np.linalg.norm(gap, axis=1)
     facing = -np.sum(out[a] * out[b], axis=1)  # 1: the two pieces continue one another
     g = gap / np.maximum(d, 1e-9)[:, None]
-    offset = np.abs(out[a, 0] * gap[:, 1] - out[a, 1] * gap[:, 0])
+    along_a = np.where(blob[a][:, None], -out[b], out[a])  # the direction the gap is measured across
+    offset = np.abs(along_a[:, 0] * gap[:, 1] - along_a[:, 1] * gap[:, 0])
     junction = (d <= JUNCTION_PX) & (facing > np.cos(np.radians(45)))
     along = (
         (d > JUNCTION_PX)
-        & (np.sum(out[a] * g, axis=1) > np.cos(np.radians(30)))
-        & (-np.sum(out[b] * g, axis=1) > np.cos(np.radians(30)))
+        & ((np.sum(out[a] * g, axis=1) > np.cos(np.radians(30))) | blob[a])
+        & ((-np.sum(out[b] * g, axis=1) > np.cos(np.radians(30))) | blob[b])
+        & ~(blob[a] & blob[b])
         & (offset <= MAX_OFFSET_SPACINGS * spacing_px)
     )
     links = [(float(d[k]), int(a[k]), int(b[k])) for k in np.flatnonzero(junction)]

@@ -41,3 +41,11 @@ def test_the_lane_beside_a_row_whose_end_hooks_round_is_a_lane(tmp_path):
     assert score.driven == score.labelled and score.right, score
     assert result.passed
 
+
+def test_a_row_broken_round_a_vine_or_two_is_one_row(tmp_path):
+    """straight img824: a row with a gap on either side of a 5 px piece. The piece's own direction
+    (20 degrees off) stopped it joining the row below, the row came out as two, and both lanes
+    beside it were split in two there (4 invented lanes, 2 not driven), every check passed."""
+    result, score = _plan("synth-straight-dev", "img824", tmp_path)
+    assert score.right, score
+    assert result.passed
