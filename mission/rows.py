@@ -123,6 +123,9 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
     ``spacing_px`` (the distance between neighbouring rows) sets how long a gap along a row may be
     and how far across the row its far side may lie."""
     chains = _bridge(pieces.chains, spacing_px, pieces.mask, pieces.width_px)
+    # Once more over the chains: a piece of a vine or two between gaps has no direction of its
+    # own to join by, but once joined to the row it continues on one side, its chain has.
+    chains = _bridge([np.concatenate(chain) for chain in chains], spacing_px, pieces.mask, pieces.width_px)
     half = pieces.width_px / 2
     reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
     rows = [
@@ -213,9 +216,6 @@ def _bridge(
     xy = np.array([e[2] for e in ends])
     out = np.array([e[3] for e in ends])
     piece = np.array([e[0] for e in ends])
-    # A piece shorter than the stretch a direction is measured over is a blob (a vine or two
-    # between gaps): its own direction says nothing, the piece it continues must point at it.
-    blob = np.array([polyline_length(pieces[i]) < TANGENT_PX for i in piece])
     pairs = cKDTree(xy).query_pairs(MAX_FLANKED_GAP_SPACINGS * spacing_px, output_type="ndarray")
     a, b = pairs[:, 0], pairs[:, 1]
     keep = piece[a] != piece[b]
@@ -224,14 +224,12 @@ def _bridge(
     d = np.linalg.norm(gap, axis=1)
     facing = -np.sum(out[a] * out[b], axis=1)  # 1: the two pieces continue one another
     g = gap / np.maximum(d, 1e-9)[:, None]
-    along_a = np.where(blob[a][:, None], -out[b], out[a])  # the direction the gap is measured across
-    offset = np.abs(along_a[:, 0] * gap[:, 1] - along_a[:, 1] * gap[:, 0])
+    offset = np.abs(out[a, 0] * gap[:, 1] - out[a, 1] * gap[:, 0])
     junction = (d <= JUNCTION_PX) & (facing > np.cos(np.radians(45)))
     along = (
         (d > JUNCTION_PX)
-        & ((np.sum(out[a] * g, axis=1) > np.cos(np.radians(30))) | blob[a])
-        & ((-np.sum(out[b] * g, axis=1) > np.cos(np.radians(30))) | blob[b])
-        & ~(blob[a] & blob[b])
+        & (np.sum(out[a] * g, axis=1) > np.cos(np.radians(30)))
+        & (-np.sum(out[b] * g, axis=1) > np.cos(np.radians(30)))
         & (offset <= MAX_OFFSET_SPACINGS * spacing_px)
     )
     links = [(float(d[k]), int(a[k]), int(b[k])) for k in np.flatnonzero(junction)]
