@@ -24,7 +24,8 @@ RAY_STEP_PX = 1.0  # rows are drawn 3 px thick for the rays: a step of one canno
 NEAR_PX = (16.0, 40.0)  # rays look this far first, then this far
 SAMPLE_EVERY = 2  # rays from every second centreline vertex (STEP_PX apart): about 4 px
 REACH_SPACINGS = 6.0  # a neighbour further than this across is another block, not a lane
-MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, not lanes
+MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, not lanes ...
+SHORT_LANE_SPACINGS = 0.75  # ... unless waypoints mark both ends of one at least this long
 HOLE_SAMPLES = 3  # stretches of a row's view at most this many rays apart are next to each other
 BLIND_SPACINGS = 4.0  # how long a lane may be wider than the reach and still be the same lane
 MAX_SPACING_PX = 100.0  # rows further apart are blocks of a field, not its row spacing
@@ -71,9 +72,9 @@ def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePair
     if not np.isfinite(spacing):
         return LanePairing([], xy, spacing)
     rows = find_rows(pieces, spacing)
-    pairing = _named_by_waypoints(
-        _ordered(_lane_paths(rows, mask.shape, spacing)), xy, np.asarray(labels), spacing
-    )
+    paths, short = _lane_paths(rows, mask.shape, spacing)
+    paths += _marked_at_both_ends(short, paths, xy, np.asarray(labels))
+    pairing = _named_by_waypoints(_ordered(paths), xy, np.asarray(labels), spacing)
     # A waypoint that marks no lane end but stands at the mouth of a free strip between rows that
     # leads to no lane points at a lane the rows did not give; anywhere else it is a false detection.
     paths = cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes])) if pairing.lanes else None
@@ -257,11 +258,12 @@ def _runs(neighbour: np.ndarray, blind: int) -> list[tuple[int, int, int]]:
     return [tuple(r) for r in runs]
 
 
-def _lane_paths(rows: list[Row], shape, spacing: float) -> list[tuple[tuple[int, int], np.ndarray]]:
-    """((row a, row b), middle path) of every lane, seen from both of its rows."""
+def _lane_paths(rows: list[Row], shape, spacing: float):
+    """((row a, row b), middle path) of every lane, seen from both of its rows; and of the
+    stretches between two rows too short to be a lane by their length alone."""
     hits = _neighbours(rows, shape, REACH_SPACINGS * spacing)
     blind = int(np.ceil(BLIND_SPACINGS * spacing / (SAMPLE_EVERY * STEP_PX)))
-    seen: dict[tuple[int, int], list[np.ndarray]] = {}
+    seen: dict[tuple[int, int, bool], list[np.ndarray]] = {}  # (row a, row b, long enough): views
     for k, row in enumerate(rows):
         at = _samples(row, SAMPLE_EVERY)
         for neighbour, distance, across in hits[k]:
@@ -272,18 +274,41 @@ def _lane_paths(rows: list[Row], shape, spacing: float) -> list[tuple[tuple[int,
                 if len(idx) < 2 or _continues_past_rows(runs, i, distance):
                     continue
                 middle = (row.points_px[at[idx]] + across[idx]) / 2
-                if polyline_length(middle) >= MIN_LANE_SPACINGS * spacing:
-                    seen.setdefault((min(k, j), max(k, j)), []).append(middle)
-    lanes = []
-    for pair, views in seen.items():
+                length = polyline_length(middle)
+                if length >= SHORT_LANE_SPACINGS * spacing:
+                    long = length >= MIN_LANE_SPACINGS * spacing
+                    seen.setdefault((min(k, j), max(k, j), long), []).append(middle)
+    lanes, short = [], []
+    for (a, b, long), views in seen.items():
+        if not long and (a, b, True) in seen:
+            continue  # the short view of a lane: its end
         views.sort(key=polyline_length, reverse=True)
         main = views[0]
         # The other row's view of the same stretch: it reaches the shorter row's end exactly.
         others = [v for v in views[1:] if _overlaps(main, v, spacing)]
         if not others:
             continue  # seen from one row only: a ray glancing off a row end
-        lanes.append((pair, _merge(main, others)))
-    return lanes
+        (lanes if long else short).append(((a, b), _merge(main, others)))
+    return lanes, short
+
+
+def _marked_at_both_ends(short, lanes, xy: np.ndarray, labels: np.ndarray) -> list:
+    """The short stretches between two rows (a short end row's lane) with a waypoint of each
+    headland at its two ends, nearer to them than to any lane's: the detector says it is a lane."""
+    if not len(xy):
+        return []
+    lane_ends = np.array([p[[0, -1]] for _, p in lanes]).reshape(-1, 2)
+    taken = cKDTree(lane_ends).query(xy)[0] if len(lane_ends) else np.full(len(xy), np.inf)
+    found = []
+    for pair, path in short:
+        radius = polyline_length(path) / 2
+        marks = []
+        for end in (path[0], path[-1]):
+            d = np.linalg.norm(xy - end, axis=1)
+            marks.append({int(labels[i]) for i in np.flatnonzero((d < radius) & (d < taken))})
+        if len(marks[0]) == len(marks[1]) == 1 and marks[0] != marks[1]:
+            found.append((pair, path))
+    return found
 
 
 def _continues_past_rows(runs, i: int, distance: np.ndarray) -> bool:

@@ -49,3 +49,12 @@ def test_a_row_broken_round_a_vine_or_two_is_one_row(tmp_path):
     result, score = _plan("synth-straight-dev", "img824", tmp_path)
     assert score.right, score
     assert result.passed
+
+
+def test_a_short_end_row_gives_a_lane_where_waypoints_mark_both_its_ends(tmp_path):
+    """curved img517: the last row is 1.5 spacings long and the lane beside it 1.3; stretches that
+    short are row ends passing, unless a waypoint of each headland marks one of its ends. It was
+    left out and no check said so."""
+    result, score = _plan("synth-curved-dev", "img517", tmp_path)
+    assert score.right, score
+    assert result.passed
