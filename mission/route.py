@@ -106,6 +106,7 @@ class _Field:
         self.outline = outline
         self.half_width_px = half_width_px
         self.fence = fence
+        self.sides = _sides(fence)
 
     @cached_property
     def headland(self) -> HeadlandGrid:
@@ -149,7 +150,7 @@ class _Field:
             if not (left or right) or (travelled >= max_px and not (left and right)):
                 break
             # Beside one long row out to the fence (a wide orchard's outer lane): turn here.
-            if _room(self.fence, p, h) < radius_px + extra_px + step:
+            if _room_within(self.sides, p, h) < radius_px + extra_px + step:
                 break
             options = np.stack([cos * h[0] - sin * h[1], sin * h[0] + cos * h[1]], 1)
             room = self.outline.coarse_clearance(p + 0.5 * spacing_px * options)
@@ -391,9 +392,18 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
 def _room(fence: np.ndarray, point: np.ndarray, heading: np.ndarray) -> float:
     """How far the rover can drive from ``point`` along ``heading`` and still be inside the fence:
     where the ray leaves the convex polygon first (0 from outside it)."""
+    return _room_within(_sides(fence), point, heading)
+
+
+def _sides(fence: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The fence's vertices, its sides as vectors, and which way round it runs (+1 / -1)."""
     nxt = np.roll(fence, -1, axis=0)
-    edges = nxt - fence
-    winding = np.sign(np.sum(fence[:, 0] * nxt[:, 1] - nxt[:, 0] * fence[:, 1]))
+    return fence, nxt - fence, float(np.sign(np.sum(fence[:, 0] * nxt[:, 1] - nxt[:, 0] * fence[:, 1])))
+
+
+def _room_within(sides, point: np.ndarray, heading: np.ndarray) -> float:
+    """``_room`` with the fence's ``_sides`` worked out once."""
+    fence, edges, winding = sides
     rel = np.asarray(point, float) - fence
     now = winding * (edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0])  # >= 0 on the inner side
     rate = winding * (edges[:, 0] * heading[1] - edges[:, 1] * heading[0])
