@@ -225,7 +225,9 @@ def spatial_gate_space_to_depth(
         if node.output[0] in outputs:
             sigmoid = None
         p = f"{node.name or node.output[0]}_s2d"
-        concat = _one_channel_concat(node, producers, users, outputs, weight.shape[1]) if split_concat else None
+        concat = (
+            _one_channel_concat(node, producers, users, outputs, weight.shape[1]) if split_concat else None
+        )
         if concat is None:
             parts = [(node.input[0], weight, "")]
         else:

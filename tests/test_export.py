@@ -135,7 +135,9 @@ def test_wrapper_keeps_the_checkpoint_outputs(tmp_path):
             torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
 
 
-def test_mish_op_export_takes_the_channel_mean_as_a_convolution_and_splits_the_gate_concat(exported, tmp_path):
+def test_mish_op_export_takes_the_channel_mean_as_a_convolution_and_splits_the_gate_concat(
+    exported, tmp_path
+):
     """The OpenVINO form: CBAM's per-pixel channel mean is a 1x1 Conv (weight 1/C), the pooled mean
     of the channel gate stays a ReduceMean, the spatial gates of modules 1 and 2 read the mean and
     max without a Concat; the default export keeps every ReduceMean and Concat."""

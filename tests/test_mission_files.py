@@ -60,7 +60,9 @@ def test_the_preview_is_drawn_at_the_masks_pixels_never_larger(planned):
     result, field, _ = planned
     rows = read_mask(EXAMPLE).rows
     route = result.route
-    reach = np.concatenate([[[0, 0], rows.shape[::-1]], *(leg.points_px for leg in route.legs), route.fence_px])
+    reach = np.concatenate(
+        [[[0, 0], rows.shape[::-1]], *(leg.points_px for leg in route.legs), route.fence_px]
+    )
     extent = np.ceil(reach.max(axis=0)) - np.floor(reach.min(axis=0)) + 20
     image = render_preview(rows, field.waypoints, field.labels, route)
     assert image.shape[1::-1] == tuple(extent.astype(int))
