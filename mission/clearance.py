@@ -258,13 +258,27 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def _extent(mask: np.ndarray, line: np.ndarray, direction: np.ndarray, reach_px: float) -> np.ndarray:
     """How far (px, to the pixel edge) row pixels run on from each centreline point along
     ``direction``: the row's half width on that side."""
-    h, w = mask.shape
     t = np.arange(0.0, reach_px + RAY_STEP_PX, RAY_STEP_PX)
+    # Most rays leave the row within its half width: the first half of the samples, then the
+    # rest for the rays still on it.
+    near = (len(t) + 1) // 2
+    gone = _first_off_row(mask, line, direction, t[:near])
+    on = np.flatnonzero(gone < 0)
+    if len(on) and near < len(t):
+        further = _first_off_row(mask, line[on], direction[on], t[near:])
+        gone[on] = np.where(further < 0, -1, further + near)
+    gone = np.where(gone < 0, len(t) - 1, gone)
+    return t[gone] - RAY_STEP_PX / 2
+
+
+def _first_off_row(mask: np.ndarray, line: np.ndarray, direction: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index into ``t`` of each ray's first sample off the row, -1 where every one is on it. The
+    centreline point itself (t = 0) counts as on, even where the skeleton was drawn on past the
+    row end."""
+    h, w = mask.shape
     xy = np.rint(line[:, None, :] + t[None, :, None] * direction[:, None, :]).astype(int)
     inside = (xy[..., 0] >= 0) & (xy[..., 0] < w) & (xy[..., 1] >= 0) & (xy[..., 1] < h)
     row = np.zeros(xy.shape[:2], bool)
     row[inside] = mask[xy[inside][:, 1], xy[inside][:, 0]]
-    row[:, 0] = True  # the centreline itself, even where the skeleton was drawn on past the row end
-    gone = np.argmin(row, axis=1)  # first sample off the row
-    gone = np.where(row.all(axis=1), len(t) - 1, gone)
-    return t[gone] - RAY_STEP_PX / 2
+    row[:, t == 0.0] = True
+    return np.where(row.all(axis=1), -1, np.argmin(row, axis=1))
