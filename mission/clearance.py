@@ -95,6 +95,17 @@ class RowOutline:
         out[on] = self.coarse_px[xy[on, 1], xy[on, 0]]
         return out
 
+    def clearance_below(self, points_px: np.ndarray, distance_px: float) -> np.ndarray:
+        """``clearance`` exactly where the drawn outline puts a point about ``distance_px`` or
+        nearer to a row edge, inf where it is surely further: everything ``touches`` and
+        ``least_clearance`` tell up to that distance, from one look."""
+        points = np.asarray(points_px, float).reshape(-1, 2)
+        out = np.full(len(points), np.inf)
+        look = self.coarse_clearance(points) < distance_px + RASTER_ERROR_PX
+        if look.any():
+            out[look] = self.clearance(points[look])
+        return out
+
     def touches(self, points_px: np.ndarray, distance_px: float) -> bool:
         """Whether any point lies closer than ``distance_px`` to a row edge: a path that surely
         does is told without an exact look."""

@@ -174,11 +174,12 @@ class _Field:
         # comes closer than a distance needs an exact look only near that distance: far cheaper
         # than its least clearance, which only a path closer than half a rover needs.)
         points = densify(points_px, CHECK_STEP_PX)
-        if not self.outline.touches(points, self.half_width_px + tolerance_px + CHECK_STEP_PX / 2):
+        near = self.outline.clearance_below(points, self.half_width_px + tolerance_px + CHECK_STEP_PX / 2)
+        if not np.any(near < self.half_width_px + tolerance_px + CHECK_STEP_PX / 2):
             return simplify(points_px, tolerance_px)
         floor = self.half_width_px - 0.01
-        if self.outline.touches(points, self.half_width_px):
-            floor = self.outline.least_clearance(points) - 0.01
+        if np.any(near < self.half_width_px):
+            floor = float(near.min()) - 0.01
         while True:
             out = simplify(points_px, tolerance_px)
             if tolerance_px < 0.05 or not self.outline.touches(densify(out, CHECK_STEP_PX), floor):
