@@ -10,6 +10,15 @@ Prints one JSON line: ms per forward pass (median and least wall time, median pr
 the parameter count, the multiply-accumulates of one pass (counted from the layers' shapes as
 bench/infer.py counts ours) and the TF version. ``--layers`` prints each convolution and dense
 layer first (kernel, stride, padding, output shape, MACs): the audit that the build is ours.
+
+``--openvino FILE.onnx`` (needs ``pip install openvino`` in the same environment) also runs that
+file on OpenVINO's CPU plugin, configured as ``edge.inference`` does (the threads, one stream,
+LATENCY, f32), on the same mask, one TF pass and one OpenVINO pass in turn: on a machine shared
+with other work both see the same load, which process-by-process rounds do not give (their
+ratio moved by 0.08 from one run of bench/infer.py to the next). The JSON line gains
+``openvino_ms``, ``openvino_min_ms``, ``openvino_cpu_ms`` and the per-pass ratio's median.
+
+    PYTHON_WITH_TENSORFLOW bench/tf_clusterway.py --mask MASK.npy --openvino models/clusterway-openvino.onnx
 """
 
 from __future__ import annotations
@@ -99,6 +108,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--mask", default=None, help=".npy (H, W) mask to run (default: random rows)")
     parser.add_argument("--layers", action="store_true", help="print every conv / dense layer first")
+    parser.add_argument("--openvino", default=None, help="an .onnx file to time on OpenVINO, pass by pass")
     args = parser.parse_args()
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     import numpy as np
@@ -117,19 +127,47 @@ def main() -> None:
         x = (np.random.default_rng(0).random((1, args.size, args.size, 1)) < 0.1).astype(np.float32)
     x = tf.constant(x)
     forward = tf.function(lambda t: model(t, training=False))
-    for _ in range(3):
-        [o.numpy() for o in forward(x)]
-    times, cpu = [], []
+    runs = {"": lambda: [o.numpy() for o in forward(x)]}
+    if args.openvino:
+        runs["openvino_"] = openvino_pass(args.openvino, np.transpose(x.numpy(), (0, 3, 1, 2)), args.threads)
+    for run in runs.values():
+        for _ in range(3):
+            run()
+    times: dict[str, list[float]] = {key: [] for key in runs}
+    cpu: dict[str, list[float]] = {key: [] for key in runs}
     for _ in range(args.repeats):
-        started, started_cpu = time.perf_counter(), time.process_time()
-        [o.numpy() for o in forward(x)]
-        cpu.append((time.process_time() - started_cpu) * 1000)
-        times.append((time.perf_counter() - started) * 1000)
+        for key, run in runs.items():
+            started, started_cpu = time.perf_counter(), time.process_time()
+            run()
+            cpu[key].append((time.process_time() - started_cpu) * 1000)
+            times[key].append((time.perf_counter() - started) * 1000)
+    figures = {}
+    for key in runs:
+        figures |= {
+            f"{key}ms": statistics.median(times[key]),
+            f"{key}min_ms": min(times[key]),
+            f"{key}cpu_ms": statistics.median(cpu[key]),
+        }
+    if args.openvino:
+        ratios = [ov / tf_ms for ov, tf_ms in zip(times["openvino_"], times[""], strict=True)]
+        figures["openvino_over_tf_per_pass"] = statistics.median(ratios)
     print(json.dumps({
-        "ms": statistics.median(times), "min_ms": min(times), "cpu_ms": statistics.median(cpu),
-        "parameters": int(model.count_params()), "macs": macs,
+        **figures, "parameters": int(model.count_params()), "macs": macs,
         "expected_parameters": EXPECTED_PARAMETERS, "tensorflow": tf.__version__, "threads": args.threads,
     }))  # fmt: skip
+
+
+def openvino_pass(path: str, x_nchw, threads: int):
+    """One forward pass of ``path`` on OpenVINO's CPU plugin, compiled for the shape of ``x_nchw``."""
+    import openvino as ov
+
+    core = ov.Core()
+    model = core.read_model(path)
+    model.reshape({model.inputs[0].get_any_name(): list(x_nchw.shape)})
+    config = {"INFERENCE_NUM_THREADS": threads, "NUM_STREAMS": 1, "PERFORMANCE_HINT": "LATENCY",
+              "INFERENCE_PRECISION_HINT": "f32"}  # fmt: skip
+    request = core.compile_model(model, "CPU", config).create_infer_request()
+    return lambda: request.infer({0: x_nchw})
 
 
 if __name__ == "__main__":
