@@ -1,6 +1,7 @@
 """Plans on the real dev masks: right or wrong, against the labelled lanes, and what the checks said.
 
     python bench/real_fields.py [--sets real-curved-dev real-straight-dev] [--out DIR] [--only labels]
+                                [--rotate DEGREES] [--scale S]
 
 Every mask of ``../shared/data/real-*-dev`` is planned as ``headland plan MASK --gsd 0.15`` does
 (default rover: 1.0 m wide, 1.5 m turning radius), once with the labelled lane ends in place of the
@@ -11,7 +12,8 @@ fields right, labelled lanes driven, invented lane legs, legs over a row, plans 
 check passed but are wrong, right plans that reported a failed check other than a lane narrower
 than the rover, plans with such a lane (``rover_fits_lanes`` names it and its free width), and
 the route stage time (lanes + route, one thread). ``--out`` keeps each plan's folder
-(preview.png, report.json).
+(preview.png, report.json). ``--rotate`` and ``--scale`` plan every mask turned and resized,
+its labels moved with it (fields the planner was not tuned on, whose truth is known).
 """
 
 from __future__ import annotations
@@ -39,7 +41,26 @@ DATA = ROOT.parent / "shared" / "data"
 GSD_M = 0.15
 
 
-def run_set(folder: Path, source: str, out: Path, detect_model) -> dict:
+def transformed(image: np.ndarray, xy: np.ndarray, degrees: float, scale: float):
+    """A mask (0 = row, 255 = free) turned by ``degrees`` about its centre and resized by
+    ``scale``, smoothly (bilinear, then cut at half way), on a canvas grown to hold it all; and
+    its labelled points moved the same way. A field the planner has not seen, whose truth is known."""
+    h, w = image.shape
+    warp = cv2.getRotationMatrix2D((w / 2 - 0.5, h / 2 - 0.5), degrees, scale)
+    cos, sin = abs(warp[0, 0]), abs(warp[0, 1])
+    size = (int(np.ceil(h * sin + w * cos)), int(np.ceil(h * cos + w * sin)))  # width, height
+    warp[:, 2] += (np.array(size) - (w, h)) / 2
+    # Area averaging where it shrinks: thin rows then thin out as a coarser camera would see them.
+    flags = cv2.INTER_AREA if scale < 1 and degrees == 0 else cv2.INTER_LINEAR
+    if flags == cv2.INTER_AREA:
+        grey = cv2.resize(image.astype(np.float32), size, interpolation=flags)
+    else:
+        grey = cv2.warpAffine(image.astype(np.float32), warp, size, flags=flags, borderValue=255.0)
+    moved = np.asarray(xy, float) @ warp[:, :2].T + warp[:, 2]
+    return np.where(grey >= 127.5, 255, 0).astype(np.uint8), moved
+
+
+def run_set(folder: Path, source: str, out: Path, detect_model, degrees=0.0, scale=1.0) -> dict:
     truth = read_waypoints(folder)
     figures = dict(
         fields=0,
@@ -56,15 +77,21 @@ def run_set(folder: Path, source: str, out: Path, detect_model) -> dict:
     times, wrong = [], []
     for name, (xy, labels) in tqdm(sorted(truth.items()), desc=f"{folder.name} ({source})", leave=False):
         figures["fields"] += 1
+        mask_path = folder / f"{name}.png"
+        if degrees or scale != 1.0:
+            image, xy = transformed(cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE), xy, degrees, scale)
+            mask_path = out / folder.name / source / f"{name}.png"
+            mask_path.parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(mask_path), image)
         detect = surveyed(xy, labels) if source == "labels" else detect_model
         try:
-            result = plan_mask(folder / f"{name}.png", out / folder.name / source / name, detect, gsd_m=GSD_M)
+            result = plan_mask(mask_path, out / folder.name / source / name, detect, gsd_m=GSD_M / scale)
         except PlanError as err:
             figures["errors"] += 1
             figures["labelled"] += len(xy) // 2
             wrong.append(f"{name} (no plan: {err})")
             continue
-        score = score_route(result.legs_in_file_px(), read_mask_png(folder / f"{name}.png"), xy, labels)
+        score = score_route(result.legs_in_file_px(), read_mask_png(mask_path), xy, labels)
         figures["labelled"] += score.labelled
         figures["driven"] += score.driven
         figures["invented"] += score.invented
@@ -94,6 +121,10 @@ def main() -> None:
     parser.add_argument("--only", choices=["labels", "model"], help="one source of lane ends only")
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--out", type=Path, help="keep the plans (preview.png, report.json) here")
+    parser.add_argument("--rotate", type=float, default=0.0, help="turn every mask and its labels, degrees")
+    parser.add_argument(
+        "--scale", type=float, default=1.0, help="resize every mask and its labels (planned at 0.15 m / S)"
+    )
     args = parser.parse_args()
     cv2.setNumThreads(1)
     sources = [args.only] if args.only else ["labels", "model"]
@@ -113,7 +144,7 @@ def main() -> None:
         out = args.out or Path(tmp)
         for set_name in args.sets:
             for source in sources:
-                f = run_set(DATA / set_name, source, out, detect_model)
+                f = run_set(DATA / set_name, source, out, detect_model, args.rotate, args.scale)
                 t = np.array(f["times"]) if f["times"] else np.array([np.nan])
                 lines.append(
                     f"{set_name:18s} {source:9s} {f['right']:3d}/{f['fields']:<3d} "
