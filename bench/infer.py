@@ -10,7 +10,9 @@ them the TF/Keras build of the same network (``bench/tf_clusterway.py``, random 
 ``--tf-python`` (a Python with tensorflow; the project does not install it: ``python3 -m venv
 /tmp/tfvenv && /tmp/tfvenv/bin/pip install tensorflow-cpu``); its forward + decode + split adds our
 decode + split. Each engine runs in a process of its own, the processes alternated round by round.
-Without ``--tf-python`` the TF side is skipped, saying so.
+Without ``--tf-python`` the TF side is skipped, saying so. Where that Python also has openvino, a
+last line per thread count times TF and the OpenVINO file in one process, pass by pass, so that
+both see the same load (on a shared machine the rounds' ratio moves by 0.08 from run to run).
 
 Then, for 800, 1600 and 3200 px square masks (the larger ones tiled from several fields, as a large
 orthomosaic holds several): ms per forward pass (median after warm-up) for torch eager, onnxruntime
@@ -186,12 +188,16 @@ def has_openvino() -> bool:
     return True
 
 
-def tf_forward_ms(tf_python: Path, threads: int, mask_path: Path, repeats: int) -> dict:
-    """The TF/Keras build's forward pass in its own process (``bench/tf_clusterway.py``)."""
+def tf_forward_ms(
+    tf_python: Path, threads: int, mask_path: Path, repeats: int, openvino: Path | None = None
+) -> dict:
+    """The TF/Keras build's forward pass in its own process (``bench/tf_clusterway.py``), with
+    ``openvino`` that file's on OpenVINO, pass by pass in the same process."""
     script = Path(__file__).with_name("tf_clusterway.py")
+    also = ["--openvino", str(openvino)] if openvino else []
     done = subprocess.run(
         [str(tf_python), str(script), "--threads", str(threads), "--mask", str(mask_path),
-         "--repeats", str(repeats)],
+         "--repeats", str(repeats), *also],
         capture_output=True, text=True,
     )  # fmt: skip
     if done.returncode != 0:
@@ -313,6 +319,25 @@ def head_to_head(
             print(f"{threads:>7} {name:<22} {figures}   ({each})")
         alone = _three({k: post[f"post{k}"] for k in MEASURES.values()})
         print(f"{'':>7} decode + split alone (onnxruntime child): {alone} ms")
+        if tf_runs and "openvino Mish-op" in engines:
+            print(_same_process_line(tf_python, threads, mask_path, repeats * rounds, engines, post["post"]))
+
+
+def _same_process_line(
+    tf_python: Path, threads: int, mask_path: Path, passes: int, engines: dict, post_ms: float
+) -> str:
+    """TF and the OpenVINO file in one process, pass by pass (``tf_clusterway.py --openvino``): both
+    under the same load, which the process rounds above are not; decode + split added to both."""
+    try:
+        figures = tf_forward_ms(tf_python, threads, mask_path, passes, engines["openvino Mish-op"][0])
+    except (RuntimeError, OSError) as err:
+        return f"{'':>7} same process skipped ({err}; openvino in the TF environment?)"
+    tf_ms, ov_ms = figures["ms"], figures["openvino_ms"]
+    return (
+        f"{'':>7} same process, pass by pass ({passes} each): TF {tf_ms:.1f} ms, openvino {ov_ms:.1f} ms"
+        f" forward (median per-pass ratio {figures['openvino_over_tf_per_pass']:.2f});"
+        f" fwd+decode+split vs TF {(ov_ms + post_ms) / (tf_ms + post_ms):.2f}"
+    )
 
 
 def _three(figures: dict[str, float]) -> str:
