@@ -30,7 +30,8 @@ With ``split_concat`` the gate's input, ``Concat`` of the channel mean and max, 
 of the two is space-to-depth'd alone and convolved with its own share of the weight, and the two
 convolutions are added (the same sum of products, grouped in two). OpenVINO runs that Concat in a
 reference kernel (1.4 of 46 ms at 800x800, 1 thread) and fuses the Add into the second
-convolution: forward 0.98x (three alternated runs: 0.94, 0.977, 0.982). onnxruntime gains nothing
+convolution: detect 0.94-0.98x (three alternated runs), forward against TF's pass by pass
+(``bench/tf_clusterway.py --openvino``) 0.884-0.890 -> 0.852-0.855. onnxruntime gains nothing
 (0.996x), so it is applied to the ``--mish-op`` (OpenVINO) export only.
 """
 
