@@ -258,7 +258,11 @@ def _write_outputs(
     if to_lonlat is not None:
         (tmp / f"{stem}.plan").write_text(files.dumps(files.plan_json(mission, fence, rover.lane_speed_m_s)))
         (tmp / f"{stem}.waypoints").write_text(files.waypoints_text(mission))
-        lonlat_legs = [(k, lane, to_lonlat(p)) for k, lane, p in legs]
+        # One conversion for every leg's points: the transformer's cost is per call, not per point.
+        lonlat = np.split(
+            to_lonlat(np.concatenate([p for _, _, p in legs])), np.cumsum([len(p) for *_, p in legs])[:-1]
+        )
+        lonlat_legs = [(k, lane, ll) for (k, lane, _), ll in zip(legs, lonlat, strict=True)]
         collection = files.geojson(
             lonlat_legs,
             to_lonlat(xy),
