@@ -204,4 +204,3 @@ def test_rows_cut_by_the_image_border_turn_past_it_and_the_plan_says_so(tmp_path
         folder / "img40.png", tmp_path / "whole", lambda _: read_waypoints(folder)["img40"], gsd_m=0.15
     )
     assert whole.report["beyond_mask"]["m"] < 1.0
-
