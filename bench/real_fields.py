@@ -14,6 +14,8 @@ than the rover, plans with such a lane (``rover_fits_lanes`` names it and its fr
 the route stage time (lanes + route, one thread). ``--out`` keeps each plan's folder
 (preview.png, report.json). ``--rotate`` and ``--scale`` plan every mask turned and resized,
 its labels moved with it (fields the planner was not tuned on, whose truth is known).
+``--sets synth-curved-dev synth-straight-dev`` plans the authors' synthetic dev masks the same
+way; a mask planned on a coarser working grid (rows over 40 px apart) is scored in its own pixels.
 """
 
 from __future__ import annotations
