@@ -358,7 +358,7 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
         )
 
     further = np.arange(0.0, 6.01, 0.5) * radius_px
-    room0, room1 = _room(fence, p0, h0), _room(fence, p1, -h1)
+    room0, room1 = _room_within(grid.sides, p0, h0), _room_within(grid.sides, p1, -h1)
     for base0, base1 in starts():
         for extra in further:
             out0, out1 = base0 + extra, base1 + extra
