@@ -1,7 +1,7 @@
 """Plans on the real dev masks: right or wrong, against the labelled lanes, and what the checks said.
 
     python bench/real_fields.py [--sets real-curved-dev real-straight-dev] [--out DIR] [--only labels]
-                                [--rotate DEGREES] [--scale S]
+                                [--rotate DEGREES] [--scale S] [--grow PX]
 
 Every mask of ``../shared/data/real-*-dev`` is planned as ``headland plan MASK --gsd 0.15`` does
 (default rover: 1.0 m wide, 1.5 m turning radius), once with the labelled lane ends in place of the
@@ -13,7 +13,9 @@ check passed but are wrong, right plans that reported a failed check other than 
 than the rover, plans with such a lane (``rover_fits_lanes`` names it and its free width), and
 the route stage time (lanes + route, one thread). ``--out`` keeps each plan's folder
 (preview.png, report.json). ``--rotate`` and ``--scale`` plan every mask turned and resized,
-its labels moved with it (fields the planner was not tuned on, whose truth is known).
+its labels moved with it (fields the planner was not tuned on, whose truth is known); ``--grow``
+plans every mask with its rows grown (or, negative, shrunk) by that many pixels a side, as a
+segmenter that draws canopies fuller or thinner would give it.
 ``--sets synth-curved-dev synth-straight-dev`` plans the authors' synthetic dev masks the same
 way; a mask planned on a coarser working grid (rows over 40 px apart) is scored in its own pixels.
 """
@@ -62,7 +64,15 @@ def transformed(image: np.ndarray, xy: np.ndarray, degrees: float, scale: float)
     return np.where(grey >= 127.5, 255, 0).astype(np.uint8), moved
 
 
-def run_set(folder: Path, source: str, out: Path, detect_model, degrees=0.0, scale=1.0) -> dict:
+def grown(image: np.ndarray, px: int) -> np.ndarray:
+    """A mask (0 = row, 255 = free) with its rows grown by ``px`` pixels a side (shrunk where
+    negative): a round structuring element, so a row's edge moves the same way in every direction."""
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(px) + 1, 2 * abs(px) + 1))
+    # Rows are the dark pixels: growing them is eroding the free ground.
+    return cv2.erode(image, disc) if px > 0 else cv2.dilate(image, disc)
+
+
+def run_set(folder: Path, source: str, out: Path, detect_model, degrees=0.0, scale=1.0, grow=0) -> dict:
     truth = read_waypoints(folder)
     figures = dict(
         fields=0,
@@ -80,8 +90,9 @@ def run_set(folder: Path, source: str, out: Path, detect_model, degrees=0.0, sca
     for name, (xy, labels) in tqdm(sorted(truth.items()), desc=f"{folder.name} ({source})", leave=False):
         figures["fields"] += 1
         mask_path = folder / f"{name}.png"
-        if degrees or scale != 1.0:
+        if degrees or scale != 1.0 or grow:
             image, xy = transformed(cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE), xy, degrees, scale)
+            image = grown(image, grow) if grow else image
             mask_path = out / folder.name / source / f"{name}.png"
             mask_path.parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(mask_path), image)
@@ -127,6 +138,7 @@ def main() -> None:
     parser.add_argument(
         "--scale", type=float, default=1.0, help="resize every mask and its labels (planned at 0.15 m / S)"
     )
+    parser.add_argument("--grow", type=int, default=0, help="grow every row by PX a side (negative: shrink)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     sources = [args.only] if args.only else ["labels", "model"]
@@ -146,7 +158,7 @@ def main() -> None:
         out = args.out or Path(tmp)
         for set_name in args.sets:
             for source in sources:
-                f = run_set(DATA / set_name, source, out, detect_model, args.rotate, args.scale)
+                f = run_set(DATA / set_name, source, out, detect_model, args.rotate, args.scale, args.grow)
                 t = np.array(f["times"]) if f["times"] else np.array([np.nan])
                 lines.append(
                     f"{set_name:18s} {source:9s} {f['right']:3d}/{f['fields']:<3d} "
