@@ -26,6 +26,9 @@ MAX_FLANKED_GAP_SPACINGS = 8.0  # ... and where a row runs on beside the gap
 MAX_OFFSET_SPACINGS = 0.3  # how far across the row direction the far side of a gap may lie
 JUNCTION_PX = 4.0  # gaps this short are junctions split apart: only the directions must agree
 DRAWN_ON_SPACINGS = 2.0  # a row end is drawn on at most this far where the drawn row goes on
+LOST_PX = 1.5  # row pixels this much further from the skeleton than the row is wide: a lost band
+LOST_ROW_WIDTHS = 2.0  # ... if its own skeleton is this long
+_NEAR = np.ones((7, 7), np.uint8)  # "near a pixel": within 3 px
 
 
 @dataclass(frozen=True)
@@ -40,7 +43,36 @@ class Row:
 
 
 def thin(image: np.ndarray) -> np.ndarray:
-    """One-pixel-wide skeleton of a bool image (Zhang-Suen thinning).
+    """One-pixel-wide skeleton of a bool image: Zhang-Suen thinning, and Guo-Hall's where that
+    wiped a band out.
+
+    Zhang-Suen keeps a ragged row's skeleton free of spurs, but deletes a band that thins to a
+    two-pixel staircase entirely: a row drawn at 45 degrees four or six pixels across has no
+    skeleton at all, and real rows near 45 degrees lose stretches of theirs (28 on the straight
+    real dev masks; on img7 seen at 0.9x, a row's last 30 px, and the lanes beside it ended
+    short with every check passed). Guo and Hall's conditions (1989) keep such a band's middle
+    but sprout a spur at every stray pixel of an edge: they are used only on the row pixels that
+    Zhang-Suen left far from any skeleton."""
+    mask = np.asarray(image, bool)
+    skeleton = _thinned(mask, _ZHANG_SUEN)
+    # Far from the skeleton: further than the row is wide anywhere near the pixel.
+    off = cv2.distanceTransform((~skeleton).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_3)
+    half_width = cv2.dilate(cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_3), _NEAR)
+    lost = mask & (off > half_width + LOST_PX)
+    if not lost.any():
+        return skeleton
+    band = mask & cv2.dilate(lost.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    found = _thinned(band, _GUO_HALL)
+    # A stretch of row, not the blunt end of one that the skeleton stops a little short of: at
+    # least LOST_ROW_WIDTHS row widths long (a row's width: its pixels per skeleton pixel).
+    width = np.count_nonzero(mask) / max(np.count_nonzero(skeleton | found), 1)
+    _, piece, stats, _ = cv2.connectedComponentsWithStats(found.astype(np.uint8), connectivity=8)
+    long_enough = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= LOST_ROW_WIDTHS * width)
+    return skeleton | (np.isin(piece, long_enough[long_enough > 0]) & found)
+
+
+def _thinned(image: np.ndarray, tables: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Parallel thinning by two sub-passes, each deleting the pixels its table marks.
 
     Works on the list of foreground pixels, not the whole canvas: a field of thin rows has few
     of them, and each pass looks its eight neighbours up as one code in a table."""
@@ -49,7 +81,6 @@ def thin(image: np.ndarray) -> np.ndarray:
     flat = img.ravel()
     ring = np.array([-w, -w + 1, 1, w + 1, w, w - 1, -1, -w - 1])  # N, NE, E, SE, S, SW, W, NW
     alive = np.flatnonzero(flat)
-    tables = (_deletable(first=True), _deletable(first=False))
     while True:
         changed = False
         for table in tables:
@@ -65,19 +96,44 @@ def thin(image: np.ndarray) -> np.ndarray:
             return img[1:-1, 1:-1].astype(bool)
 
 
-def _deletable(first: bool) -> np.ndarray:
-    """For each of the 256 neighbourhood codes (bit i = ring neighbour i, clockwise from north):
-    whether the centre pixel goes in the first or the second sub-pass of Zhang-Suen."""
+def _ring_bits() -> list[np.ndarray]:
+    """For each of the 256 neighbourhood codes (bit i = ring neighbour i, clockwise from north),
+    the eight neighbours' values."""
     codes = np.arange(256)
-    n = [(codes >> i) & 1 for i in range(8)]
+    return [(codes >> i) & 1 for i in range(8)]
+
+
+def _zhang_suen(first: bool) -> np.ndarray:
+    """Whether the centre pixel goes in the first or the second sub-pass of Zhang-Suen."""
+    n = _ring_bits()
     count = sum(n)
-    crossings = _crossings(n)
     p2, p4, p6, p8 = n[0], n[2], n[4], n[6]
     if first:
         side = ((p2 & p4 & p6) == 0) & ((p4 & p6 & p8) == 0)
     else:
         side = ((p2 & p4 & p8) == 0) & ((p2 & p6 & p8) == 0)
-    return (count >= 2) & (count <= 6) & (crossings == 1) & side
+    return (count >= 2) & (count <= 6) & (_crossings(n) == 1) & side
+
+
+def _guo_hall(first: bool) -> np.ndarray:
+    """Whether the centre pixel goes in the first or the second sub-pass of Guo-Hall."""
+    north, ne, east, se, south, sw, west, nw = _ring_bits()
+    # The set ring pixels are one 8-connected piece: removing the centre keeps the rest joined.
+    pieces = (
+        ((1 - north) & (ne | east))
+        + ((1 - east) & (se | south))
+        + ((1 - south) & (sw | west))
+        + ((1 - west) & (nw | north))
+    )
+    # Ring pairs holding a set pixel, paired either way round: 2-3 is the edge of a band, not a
+    # line end (1) nor inside it (4).
+    pairs = np.minimum(
+        (nw | north) + (ne | east) + (se | south) + (sw | west),
+        (north | ne) + (east | se) + (south | sw) + (west | nw),
+    )
+    # Each sub-pass peels its own two sides of the band.
+    side = ((south | sw | (1 - nw)) & west) if first else ((north | ne | (1 - se)) & east)
+    return (pieces == 1) & (pairs >= 2) & (pairs <= 3) & (side == 0)
 
 
 def _ring(p: np.ndarray) -> list[np.ndarray]:
@@ -99,6 +155,10 @@ def _crossings(n: list[np.ndarray]) -> np.ndarray:
     (a staircase of diagonal steps counts 2, where a plain neighbour count says 3)."""
     ring = n + [n[0]]
     return sum(((ring[i] == 0) & (ring[i + 1] == 1)).astype(np.int8) for i in range(8))
+
+
+_ZHANG_SUEN = (_zhang_suen(first=True), _zhang_suen(first=False))
+_GUO_HALL = (_guo_hall(first=True), _guo_hall(first=False))
 
 
 @dataclass(frozen=True)

@@ -163,6 +163,20 @@ def test_a_gap_in_a_row_opens_no_lane_into_the_next():
         assert x.max() - x.min() < 3 and lane.path_px[:, 1].min() < 35 and lane.path_px[:, 1].max() > 265
 
 
+@pytest.mark.parametrize("across_px", [4, 6])
+def test_rows_at_45_degrees_drawn_as_pixel_staircases_are_found_end_to_end(across_px):
+    # Zhang-Suen thinning wipes out such a band's whole skeleton: no row, no lane at all.
+    y, x = np.mgrid[:300, :300]
+    rows = np.zeros((300, 300), bool)
+    for k in range(6):  # 14 px apart, 141 px long
+        rows |= (x + y >= 200 + 20 * k) & (x + y < 200 + 20 * k + across_px) & (np.abs(x - y) <= 100)
+    pairing = find_lanes(rows, np.zeros((0, 2)), np.zeros(0, int))
+    assert len(pairing.lanes) == 5
+    for lane in pairing.lanes:
+        along = lane.path_px[:, 0] - lane.path_px[:, 1]
+        assert along.min() < -94 and along.max() > 94
+
+
 def test_a_long_gap_between_rows_that_run_on_is_a_bay_of_dead_vines_not_two_blocks():
     centres = [20, 40, 60, 80, 100, 120]
     rows = _straight_rows(centres, gap=(60, 100, 200))  # 5 spacings of vines missing in one row
