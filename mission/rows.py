@@ -24,7 +24,8 @@ TANGENT_PX = 10.0  # how far back from a piece end its direction is measured
 MAX_GAP_SPACINGS = 2.5  # longest gap along a row that is still the same row
 MAX_FLANKED_GAP_SPACINGS = 8.0  # ... and where a row runs on beside the gap
 MAX_OFFSET_SPACINGS = 0.3  # how far across the row direction the far side of a gap may lie
-JUNCTION_PX = 4.0  # gaps this short are junctions split apart: only the directions must agree
+JUNCTION_PX = 4.0  # gaps this short (or as wide as the row) are junctions split apart: only the
+# directions must agree
 DRAWN_ON_SPACINGS = 2.0  # a row end is drawn on at most this far where the drawn row goes on
 LOST_PX = 1.5  # row pixels this much further from the skeleton than the row is wide: a lost band
 LOST_ROW_WIDTHS = 2.0  # ... if its own skeleton is this long
@@ -285,9 +286,11 @@ def _bridge(
     facing = -np.sum(out[a] * out[b], axis=1)  # 1: the two pieces continue one another
     g = gap / np.maximum(d, 1e-9)[:, None]
     offset = np.abs(out[a, 0] * gap[:, 1] - out[a, 1] * gap[:, 0])
-    junction = (d <= JUNCTION_PX) & (facing > np.cos(np.radians(45)))
+    # Cutting a junction out of a wide row leaves a wider gap: about the row's width.
+    junction_px = max(JUNCTION_PX, width_px)
+    junction = (d <= junction_px) & (facing > np.cos(np.radians(45)))
     along = (
-        (d > JUNCTION_PX)
+        (d > junction_px)
         & (np.sum(out[a] * g, axis=1) > np.cos(np.radians(30)))
         & (-np.sum(out[b] * g, axis=1) > np.cos(np.radians(30)))
         & (offset <= MAX_OFFSET_SPACINGS * spacing_px)

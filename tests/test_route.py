@@ -14,6 +14,7 @@ from headland.mission.lane_score import OVER_ROW_PX, match_lanes, px_over_rows, 
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
 from headland.mission.route import _inside, _room, _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
+from headland.mission.rows import RowPieces, find_rows
 from headland.models.fields import FieldConfig, generate_field
 
 ROW_SPACING_M = 3.0
@@ -175,6 +176,17 @@ def test_rows_at_45_degrees_drawn_as_pixel_staircases_are_found_end_to_end(acros
     for lane in pairing.lanes:
         along = lane.path_px[:, 0] - lane.path_px[:, 1]
         assert along.min() < -94 and along.max() > 94
+
+
+def test_a_wide_row_cut_apart_at_a_junction_is_one_row():
+    # Cutting out a junction of a 6 px wide row's skeleton (a row seen at 1.5x) leaves its two
+    # pieces 4.7 px apart and offset 2.5 px across: further apart than a thin row's junction.
+    before = np.stack([np.arange(10.0, 101.0), np.full(91, 50.0)], 1)
+    after = np.stack([np.arange(104.0, 201.0), np.full(97, 52.5)], 1)
+    mask = np.zeros((100, 220), bool)
+    mask[47:56, 8:203] = True
+    rows = find_rows(RowPieces([before, after], 6.0, mask), spacing_px=20.0)
+    assert len(rows) == 1 and rows[0].length_px > 190
 
 
 def test_a_long_gap_between_rows_that_run_on_is_a_bay_of_dead_vines_not_two_blocks():
