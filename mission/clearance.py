@@ -79,10 +79,13 @@ class RowOutline:
         self._inside = canvas == 0
         self.origin_px = np.array([-pad_px, -pad_px], float)  # mask pixel of the drawing's (0, 0)
 
-    def clearance(self, points_px: np.ndarray, row: int | None = None) -> np.ndarray:
+    def clearance(
+        self, points_px: np.ndarray, row: int | None = None, within_px: float = np.inf
+    ) -> np.ndarray:
         """Distance (px) from each point to the nearest row edge, negative inside a row; to the
-        edge of row ``row`` alone when given."""
-        return self._nearest_edge(points_px, row)[0]
+        edge of row ``row`` alone when given. Where only nearer edges matter, ``within_px``: inf
+        for points further than that (a nearest-point search that stops there is cheaper)."""
+        return self._nearest_edge(points_px, row, within_px)[0]
 
     def coarse_clearance(self, points_px: np.ndarray) -> np.ndarray:
         """``clearance`` as the drawn outline gives it, within RASTER_ERROR_PX: for choosing a
@@ -96,14 +99,14 @@ class RowOutline:
         return out
 
     def clearance_below(self, points_px: np.ndarray, distance_px: float) -> np.ndarray:
-        """``clearance`` exactly where the drawn outline puts a point about ``distance_px`` or
-        nearer to a row edge, inf where it is surely further: everything ``touches`` and
-        ``least_clearance`` tell up to that distance, from one look."""
+        """``clearance`` where a point is nearer than ``distance_px`` to a row edge, inf where it
+        is further: everything ``touches`` and ``least_clearance`` tell up to that distance, from
+        one look."""
         points = np.asarray(points_px, float).reshape(-1, 2)
         out = np.full(len(points), np.inf)
         look = self.coarse_clearance(points) < distance_px + RASTER_ERROR_PX
         if look.any():
-            out[look] = self.clearance(points[look])
+            out[look] = self.clearance(points[look], within_px=distance_px)
         return out
 
     def touches(self, points_px: np.ndarray, distance_px: float) -> bool:
@@ -114,7 +117,7 @@ class RowOutline:
         if np.any(coarse < distance_px - RASTER_ERROR_PX):  # as touches_surely, on the same look-up
             return True
         look = coarse < distance_px + RASTER_ERROR_PX
-        return bool(look.any() and np.any(self.clearance(points[look]) < distance_px))
+        return bool(look.any() and np.any(self.clearance(points[look], within_px=distance_px) < distance_px))
 
     def touches_surely(self, points_px: np.ndarray, distance_px: float) -> bool:
         """Whether the drawn outline alone shows a point closer than ``distance_px`` to a row edge."""
@@ -127,7 +130,8 @@ class RowOutline:
             return float("inf")
         coarse = self.coarse_clearance(points)
         look = coarse <= coarse.min() + 2 * RASTER_ERROR_PX
-        return float(self.clearance(points[look]).min())
+        # The point the drawing puts nearest is within RASTER_ERROR_PX of that: so is the least.
+        return float(self.clearance(points[look], within_px=coarse.min() + RASTER_ERROR_PX).min())
 
     def centred(self, path_px: np.ndarray, rows: tuple[int, int], max_shift_px: float) -> np.ndarray:
         """``path_px`` moved across, point by point, to the middle of the free strip between
@@ -188,18 +192,21 @@ class RowOutline:
         for _ in range(2):
             # Only points the drawn outline puts about that near need an exact look.
             look = np.flatnonzero(self.coarse_clearance(path) < distance_px + RASTER_ERROR_PX)
-            d, at = self._nearest_edge(path[look], None)
+            d, at = self._nearest_edge(path[look], None, distance_px)
             near = (d < distance_px) & (d > 0)
             if not near.any():
                 break
             d, at, near = d[near], at[near], look[near]
             pushed = path[near] + (distance_px - d + 0.01)[:, None] * _unit(path[near] - at)
-            better = self.clearance(pushed) > d
+            better = self.clearance(pushed, within_px=distance_px) > d
             path[near[better]] = pushed[better]
         return path
 
-    def _nearest_edge(self, points_px: np.ndarray, row: int | None) -> tuple[np.ndarray, np.ndarray]:
-        """Signed distance to the nearest edge point (of ``row`` alone when given), and that point."""
+    def _nearest_edge(
+        self, points_px: np.ndarray, row: int | None, within_px: float = np.inf
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance to the nearest edge point (of ``row`` alone when given), and that point;
+        inf and NaN for a point outside every row further than ``within_px`` from any."""
         points = np.asarray(points_px, float).reshape(-1, 2)
         if row is None:
             found = (self._tree, self.edge_px) if self._tree is not None else None
@@ -213,13 +220,20 @@ class RowOutline:
         if found is None or not len(points):
             return np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
         tree, edge = found
-        d, i = tree.query(points)
+        d, i = tree.query(points, distance_upper_bound=within_px)
         xy = np.rint(points + self._pad).astype(int)
         h, w = self._inside.shape
         on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
         inside = np.zeros(len(points), bool)
         inside[on] = self._inside[xy[on, 1], xy[on, 0]]
-        return np.where(inside, -d, d), edge[i]
+        # Inside a row is nearer than anything outside: its depth is always looked up.
+        deep = np.flatnonzero(inside & (i == len(edge)))
+        if len(deep):
+            d[deep], i[deep] = tree.query(points[deep])
+        at = np.full((len(points), 2), np.nan)
+        found_one = i < len(edge)
+        at[found_one] = edge[i[found_one]]
+        return np.where(inside, -d, d), at
 
 
 def _edge(line, tangent, normal, left, right) -> np.ndarray:
