@@ -14,7 +14,7 @@ from headland.mission.lane_score import OVER_ROW_PX, match_lanes, px_over_rows, 
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
 from headland.mission.route import _inside, _room, _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
-from headland.mission.rows import RowPieces, find_rows
+from headland.mission.rows import RowPieces, find_rows, row_pieces
 from headland.models.fields import FieldConfig, generate_field
 
 ROW_SPACING_M = 3.0
@@ -187,6 +187,17 @@ def test_a_wide_row_cut_apart_at_a_junction_is_one_row():
     mask[47:56, 8:203] = True
     rows = find_rows(RowPieces([before, after], 6.0, mask), spacing_px=20.0)
     assert len(rows) == 1 and rows[0].length_px > 190
+
+
+def test_a_bush_drawn_a_pixel_apart_from_the_end_of_its_row_is_where_the_row_ends():
+    # Its own skeleton is too short to be a piece: without it the lanes beside end 10 px short.
+    rows = _straight_rows([20, 40, 60, 80])
+    bush = np.zeros(rows.shape, np.uint8)
+    cv2.circle(bush, (60, 275), 4, 1, -1)
+    rows |= bush.astype(bool)
+    rows[270, 55:66] = False
+    ends = {round(r.points_px[0, 0]): r.points_px[:, 1].max() for r in find_rows(row_pieces(rows), 20.0)}
+    assert ends[60] >= 278 and ends[40] < 271
 
 
 def test_a_long_gap_between_rows_that_run_on_is_a_bay_of_dead_vines_not_two_blocks():
