@@ -27,7 +27,7 @@ MAX_OFFSET_SPACINGS = 0.3  # how far across the row direction the far side of a 
 JUNCTION_PX = 4.0  # gaps this short (or as wide as the row) are junctions split apart: only the
 # directions must agree
 DRAWN_ON_SPACINGS = 2.0  # a row end is drawn on at most this far where the drawn row goes on
-END_CRACK_PX = 1.5  # ... across gaps this wide
+END_CRACK_PX = 1.5  # ... across gaps this wide, or as wide as the row
 LOST_PX = 1.5  # row pixels this much further from the skeleton than the row is wide: a lost band
 LOST_ROW_WIDTHS = 2.0  # ... if its own skeleton is this long
 _NEAR = np.ones((7, 7), np.uint8)  # "near a pixel": within 3 px
@@ -391,8 +391,8 @@ def _lengthened(chain: np.ndarray, mask: np.ndarray, at_least_px: float, at_most
         row = np.zeros(len(t), bool)
         row[on] = mask[xy[on, 1], xy[on, 0]]
         ahead = np.flatnonzero(row)
-        # On across a crack of a pixel or so: a vine or bush at the row's end drawn just apart.
-        gap = int(END_CRACK_PX / 0.5)
+        # On across a crack as wide as the row: its last vine, or a bush, drawn just apart.
+        gap = int(np.ceil(max(END_CRACK_PX, 2 * at_least_px) / 0.5)) + 1  # samples, either rounding
         reach = 0.0
         if len(ahead) and ahead[0] <= gap:
             cracks = np.flatnonzero(np.diff(ahead) > gap + 1)

@@ -189,13 +189,14 @@ def test_a_wide_row_cut_apart_at_a_junction_is_one_row():
     assert len(rows) == 1 and rows[0].length_px > 190
 
 
-def test_a_bush_drawn_a_pixel_apart_from_the_end_of_its_row_is_where_the_row_ends():
+@pytest.mark.parametrize("crack_px", [1, 3])
+def test_a_bush_drawn_just_apart_from_the_end_of_its_row_is_where_the_row_ends(crack_px):
     # Its own skeleton is too short to be a piece: without it the lanes beside end 10 px short.
-    rows = _straight_rows([20, 40, 60, 80])
+    rows = _straight_rows([20, 40, 60, 80])  # rows 3 px wide
     bush = np.zeros(rows.shape, np.uint8)
     cv2.circle(bush, (60, 275), 4, 1, -1)
     rows |= bush.astype(bool)
-    rows[270, 55:66] = False
+    rows[270 - crack_px + 1 : 271, 55:66] = False
     ends = {round(r.points_px[0, 0]): r.points_px[:, 1].max() for r in find_rows(row_pieces(rows), 20.0)}
     assert ends[60] >= 278 and ends[40] < 271
 
