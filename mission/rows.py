@@ -376,9 +376,10 @@ def _flanked(mask: np.ndarray, a: np.ndarray, b: np.ndarray, spacing_px: float) 
 
 
 def _lengthened(chain: np.ndarray, mask: np.ndarray, at_least_px: float, at_most_px: float) -> np.ndarray:
-    """The chain drawn on at both ends as far as the drawn row goes on straight ahead: thinning
-    stops half a row width short of the end of a row, and where the ends of neighbouring rows
-    run together in the drawing, at the junction, short of where the rows end."""
+    """The chain drawn on at both ends as far as the drawn row goes on straight ahead, across a
+    crack as wide as the row: thinning stops half a row width short of the end of a row, and
+    where the ends of neighbouring rows run together in the drawing, at the junction, short of
+    where the rows end; a row's last vine may be drawn just apart."""
     if len(chain) < 2:
         return chain
     h, w = mask.shape
