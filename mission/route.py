@@ -390,12 +390,6 @@ def _turn(exit_pose, entry_pose, radius_px, step_px, grid: _Field, fence):
     return shortest.sample(step_px)[:, :2], p0, p1, False
 
 
-def _room(fence: np.ndarray, point: np.ndarray, heading: np.ndarray) -> float:
-    """How far the rover can drive from ``point`` along ``heading`` and still be inside the fence:
-    where the ray leaves the convex polygon first (0 from outside it)."""
-    return _room_within(_sides(fence), point, heading)
-
-
 def _sides(fence: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """The fence's vertices, its sides as vectors, and which way round it runs (+1 / -1)."""
     nxt = np.roll(fence, -1, axis=0)
@@ -403,7 +397,8 @@ def _sides(fence: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def _room_within(sides, point: np.ndarray, heading: np.ndarray) -> float:
-    """``_room`` with the fence's ``_sides`` worked out once."""
+    """How far the rover can drive from ``point`` along ``heading`` and still be inside the fence
+    (its ``_sides``): where the ray leaves the convex polygon first (0 from outside it)."""
     fence, edges, winding = sides
     rel = np.asarray(point, float) - fence
     now = winding * (edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0])  # >= 0 on the inner side

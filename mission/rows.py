@@ -190,8 +190,9 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
     chains = _bridge([np.concatenate(chain) for chain in chains], spacing_px, pieces.mask, pieces.width_px)
     half = pieces.width_px / 2
     reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
+    crack = max(END_CRACK_PX, pieces.width_px)
     rows = [
-        Row(_resample(_lengthened(np.concatenate(chain), pieces.mask, half, reach), STEP_PX))
+        Row(_resample(_lengthened(np.concatenate(chain), pieces.mask, half, reach, crack), STEP_PX))
         for chain in chains
     ]
     return sorted((r for r in rows if len(r.points_px) >= 2), key=lambda r: -r.length_px)
@@ -375,25 +376,28 @@ def _flanked(mask: np.ndarray, a: np.ndarray, b: np.ndarray, spacing_px: float) 
     )
 
 
-def _lengthened(chain: np.ndarray, mask: np.ndarray, at_least_px: float, at_most_px: float) -> np.ndarray:
-    """The chain drawn on at both ends as far as the drawn row goes on straight ahead, across a
-    crack as wide as the row: thinning stops half a row width short of the end of a row, and
+def _lengthened(
+    chain: np.ndarray, mask: np.ndarray, at_least_px: float, at_most_px: float, crack_px: float
+) -> np.ndarray:
+    """The chain drawn on at both ends as far as the drawn row goes on straight ahead, across
+    cracks up to ``crack_px`` wide: thinning stops half a row width short of the end of a row, and
     where the ends of neighbouring rows run together in the drawing, at the junction, short of
     where the rows end; a row's last vine may be drawn just apart."""
     if len(chain) < 2:
         return chain
     h, w = mask.shape
+    step = 0.5
+    t = np.arange(step, at_most_px, step)
+    gap = int(np.ceil(crack_px / step)) + 1  # samples off the row a crack spans, either rounding
     ends = []
     for at_start in (True, False):
         end, outward = _end_pose(chain, at_start)
-        t = np.arange(0.5, at_most_px, 0.5)
         xy = np.rint(end + t[:, None] * outward).astype(int)
         on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
         row = np.zeros(len(t), bool)
         row[on] = mask[xy[on, 1], xy[on, 0]]
         ahead = np.flatnonzero(row)
-        # On across a crack as wide as the row: its last vine, or a bush, drawn just apart.
-        gap = int(np.ceil(max(END_CRACK_PX, 2 * at_least_px) / 0.5)) + 1  # samples, either rounding
+        # On across a crack: the row's last vine, or a bush, drawn just apart.
         reach = 0.0
         if len(ahead) and ahead[0] <= gap:
             cracks = np.flatnonzero(np.diff(ahead) > gap + 1)

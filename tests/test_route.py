@@ -12,7 +12,7 @@ from headland.mission.clearance import RowOutline
 from headland.mission.dubins import dubins_paths
 from headland.mission.lane_score import OVER_ROW_PX, match_lanes, px_over_rows, tolerance_px
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
-from headland.mission.route import _inside, _room, _tightest_radius, plan_route
+from headland.mission.route import _inside, _room_within, _sides, _tightest_radius, plan_route
 from headland.mission.rover import RoverConfig
 from headland.mission.rows import RowPieces, find_rows, row_pieces
 from headland.models.fields import FieldConfig, generate_field
@@ -295,7 +295,7 @@ def test_a_turn_driven_out_as_far_as_the_fence_allows_is_inside_it():
         centre = fence.mean(axis=0)
         for angle in rng.uniform(0, 2 * np.pi, 10):
             heading = np.array([np.cos(angle), np.sin(angle)])
-            edge = centre + _room(fence, centre, heading) * heading
+            edge = centre + _room_within(_sides(fence), centre, heading) * heading
             assert _inside(fence, edge[None])[0]
             assert not _inside(fence, (edge + 0.01 * heading)[None])[0]
 
