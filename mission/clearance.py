@@ -77,6 +77,8 @@ class RowOutline:
         self._tree = cKDTree(self.edge_px) if len(self.edge_px) else None
         self._row_trees: dict[int, tuple[cKDTree, np.ndarray] | None] = {}
         self._inside = canvas == 0
+        self._inside[[0, -1], :] = self._inside[:, [0, -1]] = False
+        self._last = np.array([canvas.shape[1] - 1, canvas.shape[0] - 1])
         self.origin_px = np.array([-pad_px, -pad_px], float)  # mask pixel of the drawing's (0, 0)
 
     def clearance(
@@ -85,17 +87,15 @@ class RowOutline:
         """Distance (px) from each point to the nearest row edge, negative inside a row; to the
         edge of row ``row`` alone when given. Where only nearer edges matter, ``within_px``: inf
         for points further than that (a nearest-point search that stops there is cheaper)."""
-        return self._nearest_edge(points_px, row, within_px)[0]
+        return self._signed(points_px, row, within_px)[0]
 
     def coarse_clearance(self, points_px: np.ndarray) -> np.ndarray:
         """``clearance`` as the drawn outline gives it, within RASTER_ERROR_PX: for choosing a
         way rather than checking it; inf off the drawing."""
-        points = np.asarray(points_px, float).reshape(-1, 2)
-        xy = np.rint(points + self._pad).astype(int)
-        h, w = self.coarse_px.shape
-        on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
-        out = np.full(len(points), np.inf)
-        out[on] = self.coarse_px[xy[on, 1], xy[on, 0]]
+        xy = np.rint(np.asarray(points_px, float).reshape(-1, 2) + self._pad).astype(np.intp)
+        on = np.minimum(np.maximum(xy, 0), self._last)
+        out = self.coarse_px[on[:, 1], on[:, 0]].astype(float)
+        out[(on != xy).any(axis=1)] = np.inf
         return out
 
     def clearance_below(self, points_px: np.ndarray, distance_px: float) -> np.ndarray:
@@ -207,6 +207,15 @@ class RowOutline:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance to the nearest edge point (of ``row`` alone when given), and that point;
         inf and NaN for a point outside every row further than ``within_px`` from any."""
+        d, i, edge = self._signed(points_px, row, within_px)
+        at = np.full((len(d), 2), np.nan)
+        found = i < len(edge)
+        at[found] = edge[i[found]]
+        return d, at
+
+    def _signed(self, points_px: np.ndarray, row: int | None, within_px: float):
+        """``_nearest_edge``'s distances, with the index of each nearest point into the edge points
+        searched (their count where none is within ``within_px``) and those points."""
         points = np.asarray(points_px, float).reshape(-1, 2)
         if row is None:
             found = (self._tree, self.edge_px) if self._tree is not None else None
@@ -218,22 +227,17 @@ class RowOutline:
                 self._row_trees[row] = (cKDTree(mine), mine) if len(mine) else None
             found = self._row_trees[row]
         if found is None or not len(points):
-            return np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
+            return np.full(len(points), np.inf), np.zeros(len(points), int), np.zeros((0, 2))
         tree, edge = found
         d, i = tree.query(points, distance_upper_bound=within_px)
-        xy = np.rint(points + self._pad).astype(int)
-        h, w = self._inside.shape
-        on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
-        inside = np.zeros(len(points), bool)
-        inside[on] = self._inside[xy[on, 1], xy[on, 0]]
+        # The drawing's border is never inside a row: a point off the drawing reads it.
+        xy = np.minimum(np.maximum(np.rint(points + self._pad).astype(np.intp), 0), self._last)
+        inside = self._inside[xy[:, 1], xy[:, 0]]
         # Inside a row is nearer than anything outside: its depth is always looked up.
         deep = np.flatnonzero(inside & (i == len(edge)))
         if len(deep):
             d[deep], i[deep] = tree.query(points[deep])
-        at = np.full((len(points), 2), np.nan)
-        found_one = i < len(edge)
-        at[found_one] = edge[i[found_one]]
-        return np.where(inside, -d, d), at
+        return np.where(inside, -d, d), i, edge
 
 
 def _edge(line, tangent, normal, left, right) -> np.ndarray:

@@ -16,8 +16,10 @@ def densify(points: np.ndarray, step: float) -> np.ndarray:
     if len(points) < 2:
         return points
     points = np.asarray(points, float)
-    segment = np.diff(points, axis=0)
-    n = np.maximum(np.ceil(np.linalg.norm(segment, axis=1) / step).astype(int), 1)
+    segment = points[1:] - points[:-1]
+    n = np.maximum(np.ceil(np.sqrt((segment * segment).sum(axis=1)) / step).astype(int), 1)
+    if len(n) == n.sum():  # dense already (a path the planner made at that step)
+        return points
     which = np.repeat(np.arange(len(segment)), n)
     fraction = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
     return np.concatenate([points[which] + fraction[:, None] * segment[which], points[-1:]])
@@ -67,7 +69,16 @@ def end_direction(points: np.ndarray, at_start: bool, span_px: float) -> np.ndar
 
 def row_beside(rows: np.ndarray, origin: np.ndarray, direction: np.ndarray, reach: float) -> bool:
     """Whether a row pixel lies within ``reach`` px of ``origin`` along ``direction``."""
+    return bool(rows_beside(rows, origin, np.asarray(direction, float)[None], reach)[0])
+
+
+def rows_beside(rows: np.ndarray, origin: np.ndarray, directions: np.ndarray, reach: float) -> np.ndarray:
+    """``row_beside`` for each of ``directions`` (K, 2) from the one ``origin``."""
     t = np.arange(1.0, reach, 0.5)
-    xy = np.rint(origin + t[:, None] * direction).astype(int)
-    inside = (xy[:, 0] >= 0) & (xy[:, 0] < rows.shape[1]) & (xy[:, 1] >= 0) & (xy[:, 1] < rows.shape[0])
-    return bool(np.any(rows[xy[inside, 1], xy[inside, 0]]))
+    xy = np.rint(origin + t[None, :, None] * directions[:, None, :]).astype(int)
+    inside = (
+        (xy[..., 0] >= 0) & (xy[..., 0] < rows.shape[1]) & (xy[..., 1] >= 0) & (xy[..., 1] < rows.shape[0])
+    )
+    seen = np.zeros(inside.shape, bool)
+    seen[inside] = rows[xy[inside][:, 1], xy[inside][:, 0]]
+    return seen.any(axis=1)

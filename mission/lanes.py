@@ -219,11 +219,11 @@ def _first_row_met(
     along ``direction`` meets between ``start_px`` and ``stop_px``; -1 for none."""
     h, w = ids.shape
     t = np.arange(start_px, stop_px, RAY_STEP_PX)
-    ray = np.rint(origin[:, None, :] + t[None, :, None] * direction[:, None, :]).astype(int)
-    inside = (ray[..., 0] >= 0) & (ray[..., 0] < w) & (ray[..., 1] >= 0) & (ray[..., 1] < h)
-    seen = np.zeros(ray.shape[:2], np.int32)
-    seen[inside] = ids[ray[inside][:, 1], ray[inside][:, 0]]
-    other = (seen > 0) & (seen != own)
+    ray = np.rint(origin[:, None, :] + t[None, :, None] * direction[:, None, :]).astype(np.intp)
+    x, y = ray[..., 0], ray[..., 1]
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    seen = ids.ravel()[np.where(inside, y * w + x, 0)]
+    other = inside & (seen > 0) & (seen != own)
     first = np.argmax(other, axis=1)
     rows = np.arange(len(origin))
     return np.where(other[rows, first], seen[rows, first] - 1, -1)

@@ -23,7 +23,7 @@ from headland.mission.lane_path import (
     densify,
     end_direction,
     polyline_length,
-    row_beside,
+    rows_beside,
     simplify,
     smooth,
 )
@@ -141,10 +141,7 @@ class _Field:
         points, travelled = [p], 0.0
         while travelled < STRIP_SPACINGS * spacing_px:
             normal = np.array([-h[1], h[0]])
-            left, right = (
-                row_beside(self.rows, p, normal, spacing_px),
-                row_beside(self.rows, p, -normal, spacing_px),
-            )
+            left, right = rows_beside(self.rows, p, np.array([normal, -normal]), spacing_px)
             # Past ``max_px`` only between two rows: a lane that ends deep inside the field, at a
             # row shorter than those around it, opens into a strip that leads out to a headland.
             if not (left or right) or (travelled >= max_px and not (left and right)):
