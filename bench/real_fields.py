@@ -1,7 +1,7 @@
 """Plans on the real dev masks: right or wrong, against the labelled lanes, and what the checks said.
 
     python bench/real_fields.py [--sets real-curved-dev real-straight-dev] [--out DIR] [--only labels]
-                                [--rotate DEGREES] [--scale S] [--grow PX]
+                                [--rotate DEGREES] [--scale S] [--grow PX] [--missing-vines N]
 
 Every mask of ``../shared/data/real-*-dev`` is planned as ``headland plan MASK --gsd 0.15`` does
 (default rover: 1.0 m wide, 1.5 m turning radius), once with the labelled lane ends in place of the
@@ -15,7 +15,9 @@ the route stage time (lanes + route, one thread). ``--out`` keeps each plan's fo
 (preview.png, report.json). ``--rotate`` and ``--scale`` plan every mask turned and resized,
 its labels moved with it (fields the planner was not tuned on, whose truth is known); ``--grow``
 plans every mask with its rows grown (or, negative, shrunk) by that many pixels a side, as a
-segmenter that draws canopies fuller or thinner would give it.
+segmenter that draws canopies fuller or thinner would give it; ``--missing-vines N`` cuts N vines
+out of every mask's rows (discs 1 m across at random row pixels, the same ones every run), as a
+field with dead vines, or a segmenter that misses some, would give it.
 ``--sets synth-curved-dev synth-straight-dev`` plans the authors' synthetic dev masks the same
 way; a mask planned on a coarser working grid (rows over 40 px apart) is scored in its own pixels.
 """
@@ -72,7 +74,20 @@ def grown(image: np.ndarray, px: int) -> np.ndarray:
     return cv2.erode(image, disc) if px > 0 else cv2.dilate(image, disc)
 
 
-def run_set(folder: Path, source: str, out: Path, detect_model, degrees=0.0, scale=1.0, grow=0) -> dict:
+def missing_vines(image: np.ndarray, count: int, vine_px: float, seed: int) -> np.ndarray:
+    """A mask (0 = row, 255 = free) with ``count`` vines gone: discs ``vine_px`` across at random
+    row pixels, most of them off the middle of the row, so that the row is cut at a slant."""
+    rng = np.random.default_rng(seed)
+    out = image.copy()
+    ys, xs = np.nonzero(image == 0)
+    for k in rng.choice(len(xs), min(count, len(xs)), replace=False):
+        cv2.circle(out, (int(xs[k]), int(ys[k])), int(round(vine_px / 2)), 255, -1)
+    return out
+
+
+def run_set(
+    folder: Path, source: str, out: Path, detect_model, degrees=0.0, scale=1.0, grow=0, missing=0
+) -> dict:
     truth = read_waypoints(folder)
     figures = dict(
         fields=0,
@@ -90,9 +105,11 @@ def run_set(folder: Path, source: str, out: Path, detect_model, degrees=0.0, sca
     for name, (xy, labels) in tqdm(sorted(truth.items()), desc=f"{folder.name} ({source})", leave=False):
         figures["fields"] += 1
         mask_path = folder / f"{name}.png"
-        if degrees or scale != 1.0 or grow:
+        if degrees or scale != 1.0 or grow or missing:
             image, xy = transformed(cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE), xy, degrees, scale)
             image = grown(image, grow) if grow else image
+            # A vine is about a metre across; the seed is the mask's number.
+            image = missing_vines(image, missing, scale / GSD_M, int(name[3:])) if missing else image
             mask_path = out / folder.name / source / f"{name}.png"
             mask_path.parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(mask_path), image)
@@ -139,6 +156,7 @@ def main() -> None:
         "--scale", type=float, default=1.0, help="resize every mask and its labels (planned at 0.15 m / S)"
     )
     parser.add_argument("--grow", type=int, default=0, help="grow every row by PX a side (negative: shrink)")
+    parser.add_argument("--missing-vines", type=int, default=0, help="cut N vines (1 m) out of every mask")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     sources = [args.only] if args.only else ["labels", "model"]
@@ -158,7 +176,16 @@ def main() -> None:
         out = args.out or Path(tmp)
         for set_name in args.sets:
             for source in sources:
-                f = run_set(DATA / set_name, source, out, detect_model, args.rotate, args.scale, args.grow)
+                f = run_set(
+                    DATA / set_name,
+                    source,
+                    out,
+                    detect_model,
+                    args.rotate,
+                    args.scale,
+                    args.grow,
+                    args.missing_vines,
+                )
                 t = np.array(f["times"]) if f["times"] else np.array([np.nan])
                 lines.append(
                     f"{set_name:18s} {source:9s} {f['right']:3d}/{f['fields']:<3d} "
