@@ -27,7 +27,8 @@ MAX_OFFSET_SPACINGS = 0.3  # how far across the row direction the far side of a 
 JUNCTION_PX = 4.0  # gaps this short (or as wide as the row) are junctions split apart: only the
 # directions must agree
 DRAWN_ON_SPACINGS = 2.0  # a row end is drawn on at most this far where the drawn row goes on
-END_CRACK_PX = 1.5  # ... across gaps this wide, or as wide as the row
+END_CRACK_PX = 1.5  # ... across gaps this wide, or as wide as the row,
+END_CRACK_SPACINGS = 0.6  # ... or this many spacings: the last vine of a row beyond a missing one
 LOST_PX = 1.5  # row pixels this much further from the skeleton than the row is wide: a lost band
 LOST_ROW_WIDTHS = 2.0  # ... if its own skeleton is this long
 _NEAR = np.ones((7, 7), np.uint8)  # "near a pixel": within 3 px
@@ -191,11 +192,40 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
     half = pieces.width_px / 2
     reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
     crack = max(END_CRACK_PX, pieces.width_px)
+    chains = [np.concatenate(chain) for chain in chains]
+    # Nearer to a row's centreline than a row width (and than a third of a spacing, where rows
+    # stand close) is on that row.
+    within = min(pieces.width_px, spacing_px / 3)
+    owner = np.zeros(pieces.mask.shape, np.int32)  # 1 + the chain of each row's pixels
+    for k, chain in enumerate(chains):
+        if polyline_length(chain) >= spacing_px:
+            line = np.rint(chain).astype(np.int32).reshape(-1, 1, 2)
+            cv2.polylines(owner, [line], False, k + 1, 2 * int(round(within)) + 1)
+    missing = END_CRACK_SPACINGS * spacing_px
     rows = [
-        Row(_resample(_lengthened(np.concatenate(chain), pieces.mask, half, reach, crack), STEP_PX))
-        for chain in chains
+        Row(_resample(_lengthened(chain, pieces.mask, half, reach, crack, missing, owner, k + 1), STEP_PX))
+        for k, chain in enumerate(chains)
     ]
-    return sorted((r for r in rows if len(r.points_px) >= 2), key=lambda r: -r.length_px)
+    return _off_longer_rows(rows, chains, pieces.mask.shape, within)
+
+
+def _off_longer_rows(rows: list[Row], chains: list[np.ndarray], shape, within_px: float) -> list[Row]:
+    """The rows, longest first, less those whose pixel chain lies all along a longer row, within
+    ``within_px`` of it: a vine left between two gaps, its skeleton too short to join by, once the
+    row is bridged across it, or the last vine of a row drawn on across a missing one. (Left in,
+    the rays that find the lanes would meet it in place of the row.)"""
+    drawn = np.zeros(shape, np.uint8)
+    kept = []
+    for k in sorted(
+        (k for k, r in enumerate(rows) if len(r.points_px) >= 2), key=lambda k: -rows[k].length_px
+    ):
+        xy = np.rint(chains[k]).astype(int)
+        if kept and drawn[xy[:, 1], xy[:, 0]].all():
+            continue
+        kept.append(rows[k])
+        line = np.rint(rows[k].points_px).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(drawn, [line], False, 1, 2 * int(round(within_px)) + 1)
+    return kept
 
 
 def _pieces(mask: np.ndarray) -> list[np.ndarray]:
@@ -253,13 +283,16 @@ def _finite(d: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(d), d, -1.0)
 
 
-def _end_pose(chain: np.ndarray, at_start: bool) -> tuple[np.ndarray, np.ndarray]:
-    """A chain end and the unit direction pointing out of the chain there."""
+def _end_pose(chain: np.ndarray, at_start: bool, back_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """A chain end and the unit direction pointing out of the chain there; ``back_px``: the point
+    that far back from the end (at most a third of the chain) and the direction there."""
     pts = chain if at_start else chain[::-1]
     along = np.linalg.norm(pts - pts[0], axis=1)
-    inner = pts[int(np.argmax(along >= min(TANGENT_PX, along.max())))]
-    out = pts[0] - inner
-    return pts[0], out / max(float(np.linalg.norm(out)), 1e-9)
+    back = min(back_px, along.max() / 3)
+    end = pts[int(np.argmax(along >= back))]
+    inner = pts[int(np.argmax(along >= min(back + TANGENT_PX, along.max())))]
+    out = end - inner
+    return end, out / max(float(np.linalg.norm(out)), 1e-9)
 
 
 def _bridge(
@@ -271,31 +304,44 @@ def _bridge(
     row, not its end, where a neighbouring row runs on beside it: a bay of dead vines inside the
     block, or the point of a notch, which the lanes on either side pass through."""
     ends = []  # (piece, at_start, point, outward)
+    # The skeleton of a row cut across at a slant (a vine missing at one side of the row) bends
+    # into the corner of the cut over its last row width: where one piece continues the other is
+    # told by their lines from a row width back.
+    lines = []  # (point, outward) a row width back
     for i, piece in enumerate(pieces):
         for at_start in (True, False):
             ends.append((i, at_start, *_end_pose(piece, at_start)))
+            lines.append(_end_pose(piece, at_start, width_px))
     if not ends:
         return []
     xy = np.array([e[2] for e in ends])
     out = np.array([e[3] for e in ends])
+    back = np.array([p for p, _ in lines])
+    line_out = np.array([u for _, u in lines])
     piece = np.array([e[0] for e in ends])
     pairs = cKDTree(xy).query_pairs(MAX_FLANKED_GAP_SPACINGS * spacing_px, output_type="ndarray")
     a, b = pairs[:, 0], pairs[:, 1]
     keep = piece[a] != piece[b]
     a, b = a[keep], b[keep]
-    gap = xy[b] - xy[a]
-    d = np.linalg.norm(gap, axis=1)
-    facing = -np.sum(out[a] * out[b], axis=1)  # 1: the two pieces continue one another
-    g = gap / np.maximum(d, 1e-9)[:, None]
-    offset = np.abs(out[a, 0] * gap[:, 1] - out[a, 1] * gap[:, 0])
+    d = np.linalg.norm(xy[b] - xy[a], axis=1)
     # Cutting a junction out of a wide row leaves a wider gap: about the row's width.
     junction_px = max(JUNCTION_PX, width_px)
-    junction = (d <= junction_px) & (facing > np.cos(np.radians(45)))
-    along = (
-        (d > junction_px)
-        & (np.sum(out[a] * g, axis=1) > np.cos(np.radians(30)))
-        & (-np.sum(out[b] * g, axis=1) > np.cos(np.radians(30)))
-        & (offset <= MAX_OFFSET_SPACINGS * spacing_px)
+    junction = (d <= junction_px) & (-np.sum(out[a] * out[b], axis=1) > np.cos(np.radians(45)))
+    # One continues the other, told from the ends, or from a row width back where the cut slants.
+    gap = xy[b] - xy[a]
+    along_ends = _continues(out[a], out[b], gap / np.maximum(d, 1e-9)[:, None]) & (
+        np.abs(_across(out[a], gap)) <= MAX_OFFSET_SPACINGS * spacing_px
+    )
+    gap = back[b] - back[a]
+    middle = (back[a] + back[b]) / 2  # how far apart the two lines run across the middle of the gap
+    offset = np.abs(_across(line_out[a], middle - back[a]) + _across(line_out[b], middle - back[b]))
+    along_lines = _continues(
+        line_out[a], line_out[b], gap / np.maximum(np.linalg.norm(gap, axis=1), 1e-9)[:, None]
+    ) & (offset <= MAX_OFFSET_SPACINGS * spacing_px)
+    along = (d > junction_px) & (along_ends | along_lines)
+    # 1: the two pieces continue one another
+    facing = np.where(
+        along_ends, -np.sum(out[a] * out[b], axis=1), -np.sum(line_out[a] * line_out[b], axis=1)
     )
     links = [(float(d[k]), int(a[k]), int(b[k])) for k in np.flatnonzero(junction)]
     short = along & (d <= MAX_GAP_SPACINGS * spacing_px)
@@ -363,6 +409,19 @@ def _bridge(
     return chains
 
 
+def _continues(out_a: np.ndarray, out_b: np.ndarray, gap: np.ndarray) -> np.ndarray:
+    """Whether each end b lies ahead of end a, within 30 degrees of both ends' outward directions
+    (``gap``: unit vectors from a to b)."""
+    return (np.sum(out_a * gap, axis=1) > np.cos(np.radians(30))) & (
+        -np.sum(out_b * gap, axis=1) > np.cos(np.radians(30))
+    )
+
+
+def _across(direction: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """How far each ``v`` reaches to the left of its ``direction`` (both (N, 2))."""
+    return direction[:, 0] * v[:, 1] - direction[:, 1] * v[:, 0]
+
+
 def _flanked(mask: np.ndarray, a: np.ndarray, b: np.ndarray, spacing_px: float) -> bool:
     """Whether a neighbouring row (a row within 1.5 spacings) lies on one side of the straight
     gap from ``a`` to ``b``, all along it (every half spacing)."""
@@ -377,18 +436,28 @@ def _flanked(mask: np.ndarray, a: np.ndarray, b: np.ndarray, spacing_px: float) 
 
 
 def _lengthened(
-    chain: np.ndarray, mask: np.ndarray, at_least_px: float, at_most_px: float, crack_px: float
+    chain: np.ndarray,
+    mask: np.ndarray,
+    at_least_px: float,
+    at_most_px: float,
+    crack_px: float,
+    gap_px: float = 0.0,
+    owner: np.ndarray | None = None,
+    own: int = 0,
 ) -> np.ndarray:
     """The chain drawn on at both ends as far as the drawn row goes on straight ahead, across
     cracks up to ``crack_px`` wide: thinning stops half a row width short of the end of a row, and
     where the ends of neighbouring rows run together in the drawing, at the junction, short of
-    where the rows end; a row's last vine may be drawn just apart."""
+    where the rows end; a row's last vine may be drawn just apart. Across gaps up to ``gap_px``
+    as well, onto row pixels that no other row's chain owns (``owner``: 1 + the chain of each
+    row's pixels; ``own``: this chain's): the last vine of a row beyond a missing one."""
     if len(chain) < 2:
         return chain
     h, w = mask.shape
     step = 0.5
     t = np.arange(step, at_most_px, step)
-    gap = int(np.ceil(crack_px / step)) + 1  # samples off the row a crack spans, either rounding
+    crack = int(np.ceil(crack_px / step)) + 1  # samples off the row a crack spans, either rounding
+    gap = int(np.ceil(gap_px / step)) + 1
     ends = []
     for at_start in (True, False):
         end, outward = _end_pose(chain, at_start)
@@ -396,12 +465,22 @@ def _lengthened(
         on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
         row = np.zeros(len(t), bool)
         row[on] = mask[xy[on, 1], xy[on, 0]]
+        foreign = np.zeros(len(t), bool)
+        if owner is not None:
+            foreign[on] = (owner[xy[on, 1], xy[on, 0]] != 0) & (owner[xy[on, 1], xy[on, 0]] != own)
+        # On from run to run of row pixels along the ray, across cracks (the row's last vine, or
+        # a bush, drawn just apart) and gaps of a missing vine that lead to no other row.
         ahead = np.flatnonzero(row)
-        # On across a crack: the row's last vine, or a bush, drawn just apart.
-        reach = 0.0
-        if len(ahead) and ahead[0] <= gap:
-            cracks = np.flatnonzero(np.diff(ahead) > gap + 1)
-            reach = float(t[ahead[cracks[0]] if len(cracks) else ahead[-1]])
+        reach, last = 0.0, -1
+        if len(ahead):
+            breaks = np.flatnonzero(np.diff(ahead) > 1)
+            for first, final in zip(
+                np.r_[ahead[0], ahead[breaks + 1]], np.r_[ahead[breaks], ahead[-1]], strict=True
+            ):
+                off = first - last - 1  # samples off the row before this run
+                if off > crack and (off > gap or foreign[first : final + 1].any()):
+                    break
+                reach, last = float(t[final]), final
         ends.append(end + max(at_least_px, reach) * outward)
     return np.concatenate([[ends[0]], chain, [ends[1]]])
 

@@ -51,6 +51,31 @@ def test_every_labelled_lane_is_found_once_and_none_invented(truth, name):
     assert pairing.completed == 0 and len(pairing.unpaired_px) == 0
 
 
+def _vines_missing(mask: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """The mask with ``count`` vines gone: discs 7 px (1 m) across at random row pixels, most of
+    them off the middle of the row, so the row is cut at a slant."""
+    rng = np.random.default_rng(seed)
+    out = mask.astype(np.uint8)
+    ys, xs = np.nonzero(mask)
+    for k in rng.choice(len(xs), count, replace=False):
+        cv2.circle(out, (int(xs[k]), int(ys[k])), 3, 0, -1)
+    return out.astype(bool)
+
+
+@pytest.mark.parametrize("name", ["img100", "img108", "img137"])
+def test_vines_missing_from_the_rows_open_no_lane_and_end_none_short(truth, name):
+    # Before rows were joined across slanted cuts, past a vine left between two gaps and on to a
+    # row's last vine beyond a missing one, 22 of 27, 25 of 32 and 3 of 7 lanes were found whole.
+    xy, labels = truth[name]
+    mask = _vines_missing(read_mask_png(DATA / f"{name}.png"), 40, int(name[3:]))
+    labelled = labelled_lanes(xy, labels)
+    pairing = find_lanes(mask, xy, labels)
+    matched = match_lanes(
+        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
+    )
+    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
+
+
 def test_the_headlands_follow_the_labels(truth):
     """Each lane starts at its class-0 end: the waypoints' votes turn the whole field."""
     xy, labels = truth["img104"]

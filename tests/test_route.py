@@ -189,9 +189,10 @@ def test_a_wide_row_cut_apart_at_a_junction_is_one_row():
     assert len(rows) == 1 and rows[0].length_px > 190
 
 
-@pytest.mark.parametrize("crack_px", [1, 3])
+@pytest.mark.parametrize("crack_px", [1, 3, 8])
 def test_a_bush_drawn_just_apart_from_the_end_of_its_row_is_where_the_row_ends(crack_px):
     # Its own skeleton is too short to be a piece: without it the lanes beside end 10 px short.
+    # (8 px: the last vine of a row beyond a missing one, rows 20 px apart.)
     rows = _straight_rows([20, 40, 60, 80])  # rows 3 px wide
     bush = np.zeros(rows.shape, np.uint8)
     cv2.circle(bush, (60, 275), 4, 1, -1)
@@ -199,6 +200,16 @@ def test_a_bush_drawn_just_apart_from_the_end_of_its_row_is_where_the_row_ends(c
     rows[270 - crack_px + 1 : 271, 55:66] = False
     ends = {round(r.points_px[0, 0]): r.points_px[:, 1].max() for r in find_rows(row_pieces(rows), 20.0)}
     assert ends[60] >= 278 and ends[40] < 271
+
+
+def test_a_row_end_is_not_drawn_on_across_a_gap_onto_another_row():
+    # A missing vine's gap is drawn across to the row's last vine, not to a row that passes just
+    # beyond the end (rows that converge, a headland row square to the others).
+    rows = _straight_rows([20, 40, 60, 80])  # rows 3 px wide, ending at y = 269
+    rows[278:281, 10:230] = True  # 8 px beyond the ends
+    found = find_rows(row_pieces(rows), 20.0)
+    ends = [r.points_px[:, 1].max() for r in found if np.ptp(r.points_px[:, 0]) < 3]  # the four rows
+    assert len(ends) == 4 and max(ends) < 272
 
 
 def test_a_long_gap_between_rows_that_run_on_is_a_bay_of_dead_vines_not_two_blocks():
