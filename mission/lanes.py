@@ -264,6 +264,7 @@ def _lane_paths(rows: list[Row], shape, spacing: float):
     hits = _neighbours(rows, shape, REACH_SPACINGS * spacing)
     blind = int(np.ceil(BLIND_SPACINGS * spacing / (SAMPLE_EVERY * STEP_PX)))
     seen: dict[tuple[int, int, bool], list[np.ndarray]] = {}  # (row a, row b, long enough): views
+    specks = {k for k, row in enumerate(rows) if row.length_px < spacing}  # a vine or two, a bush
     for k, row in enumerate(rows):
         at = _samples(row, SAMPLE_EVERY)
         for neighbour, distance, across in hits[k]:
@@ -271,7 +272,7 @@ def _lane_paths(rows: list[Row], shape, spacing: float):
             for i, (j, first, last) in enumerate(runs):
                 idx = np.arange(first, last + 1)
                 idx = idx[(neighbour[idx] == j) & np.isfinite(distance[idx])]
-                if len(idx) < 2 or _continues_past_rows(runs, i, distance):
+                if len(idx) < 2 or _continues_past_rows(runs, i, distance, specks):
                     continue
                 middle = (row.points_px[at[idx]] + across[idx]) / 2
                 length = polyline_length(middle)
@@ -311,18 +312,19 @@ def _marked_at_both_ends(short, lanes, xy: np.ndarray, labels: np.ndarray) -> li
     return found
 
 
-def _continues_past_rows(runs, i: int, distance: np.ndarray) -> bool:
+def _continues_past_rows(runs, i: int, distance: np.ndarray, specks: set[int]) -> bool:
     """Whether stretch ``i`` of a row's view begins or ends where a nearer row takes over: the
     strip beyond the end of rows that stood between (a notch, a staggered headland) is headland,
     not a lane of its own. A lane ends where its shorter row ends and the ray then meets nothing
-    nearer."""
+    nearer, or only one of ``specks`` (rows shorter than a spacing: a vine left beyond a gap at a
+    row end, a bush at the mouth of the lane)."""
     j, first, last = runs[i]
     here = distance[first : last + 1]
     here = here[np.isfinite(here)]
     if not len(here):
         return False
     for k in (i - 1, i + 1):
-        if not 0 <= k < len(runs) or runs[k][0] == j:
+        if not 0 <= k < len(runs) or runs[k][0] == j or runs[k][0] in specks:
             continue
         _, b_first, b_last = runs[k]
         if (first - b_last if k < i else b_first - last) > HOLE_SAMPLES + 1:

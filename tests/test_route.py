@@ -212,6 +212,18 @@ def test_a_row_end_is_not_drawn_on_across_a_gap_onto_another_row():
     assert len(ends) == 4 and max(ends) < 272
 
 
+def test_a_speck_at_the_mouth_of_a_lane_does_not_end_the_lane_as_headland():
+    # The rays near the lane's end meet it before the row beyond: taken for a row that stands
+    # between, it made the whole lane the strip past a staggered headland.
+    centres = [20, 40, 60, 80, 100]
+    rows = _straight_rows(centres)
+    rows[262:269, 46:48] = True  # a bush or a weed, 7 px long, in the lane between 40 and 60
+    pairing = find_lanes(rows, np.zeros((0, 2)), np.zeros(0, int))
+    middles = sorted(float(np.median(lane.path_px[:, 0])) for lane in pairing.lanes)
+    assert np.allclose(middles, [30, 50, 70, 90], atol=1.5)
+    assert all(lane.path_px[:, 1].min() < 35 and lane.path_px[:, 1].max() > 255 for lane in pairing.lanes)
+
+
 def test_a_long_gap_between_rows_that_run_on_is_a_bay_of_dead_vines_not_two_blocks():
     centres = [20, 40, 60, 80, 100, 120]
     rows = _straight_rows(centres, gap=(60, 100, 200))  # 5 spacings of vines missing in one row
