@@ -193,6 +193,11 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
     reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
     crack = max(END_CRACK_PX, pieces.width_px)
     chains = [np.concatenate(chain) for chain in chains]
+    if spacing_px <= 0:  # pieces unjoined: none lies along another, no gap is a missing vine
+        rows = [
+            Row(_resample(_lengthened(chain, pieces.mask, half, reach, crack), STEP_PX)) for chain in chains
+        ]
+        return sorted((r for r in rows if len(r.points_px) >= 2), key=lambda r: -r.length_px)
     # Nearer to a row's centreline than a row width (and than a third of a spacing, where rows
     # stand close) is on that row.
     within = min(pieces.width_px, spacing_px / 3)
@@ -287,7 +292,14 @@ def _end_pose(chain: np.ndarray, at_start: bool, back_px: float = 0.0) -> tuple[
     """A chain end and the unit direction pointing out of the chain there; ``back_px``: the point
     that far back from the end (at most a third of the chain) and the direction there."""
     pts = chain if at_start else chain[::-1]
-    along = np.linalg.norm(pts - pts[0], axis=1)
+    # Only the first stretch of a long row counts: measured there when it reaches far enough.
+    reach = max(3 * back_px, back_px + TANGENT_PX)
+    head = pts[: 2 * int(reach) + 8]
+    along = np.linalg.norm(head - head[0], axis=1)
+    if along.max() < reach and len(head) < len(pts):
+        pts, along = pts, np.linalg.norm(pts - pts[0], axis=1)
+    else:
+        pts = head
     back = min(back_px, along.max() / 3)
     end = pts[int(np.argmax(along >= back))]
     inner = pts[int(np.argmax(along >= min(back + TANGENT_PX, along.max())))]
