@@ -3,7 +3,8 @@
 A row drawn in a mask is a band a few pixels wide. Its skeleton, split where branches meet, gives
 row pieces as ordered pixel chains; pieces are then joined end to end where one continues the
 other along the row direction (a missing vine, a break in the drawing, two rows touching at a
-point), so that a gap in a row does not open a lane into the next one.
+point), so that a gap in a row does not open a lane into the next one. A row end is drawn on to
+its last vine beyond a missing one, and a vine left between two gaps is part of its row.
 """
 
 from __future__ import annotations
@@ -183,8 +184,9 @@ def row_pieces(mask: np.ndarray) -> RowPieces:
 def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
     """The rows as centrelines, longest first; 0 for ``spacing_px`` gives the pieces unjoined.
 
-    ``spacing_px`` (the distance between neighbouring rows) sets how long a gap along a row may be
-    and how far across the row its far side may lie."""
+    ``spacing_px`` (the distance between neighbouring rows) sets how long a gap along a row may be,
+    how far across the row its far side may lie, and how wide a missing vine's gap before a row's
+    last vine is."""
     chains = _bridge(pieces.chains, spacing_px, pieces.mask, pieces.width_px)
     # Once more over the chains: a piece of a vine or two between gaps has no direction of its
     # own to join by, but once joined to the row it continues on one side, its chain has.
@@ -297,7 +299,7 @@ def _end_pose(chain: np.ndarray, at_start: bool, back_px: float = 0.0) -> tuple[
     head = pts[: 2 * int(reach) + 8]
     along = np.linalg.norm(head - head[0], axis=1)
     if along.max() < reach and len(head) < len(pts):
-        pts, along = pts, np.linalg.norm(pts - pts[0], axis=1)
+        along = np.linalg.norm(pts - pts[0], axis=1)
     else:
         pts = head
     back = min(back_px, along.max() / 3)
