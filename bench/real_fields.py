@@ -1,7 +1,7 @@
 """Plans on the real dev masks: right or wrong, against the labelled lanes, and what the checks said.
 
     python bench/real_fields.py [--sets real-curved-dev real-straight-dev] [--out DIR] [--only labels]
-                                [--rotate DEGREES] [--scale S] [--grow PX] [--missing-vines N]
+                                [--rotate DEGREES] [--scale S] [--grow PX] [--missing-vines N] [--specks N]
 
 Every mask of ``../shared/data/real-*-dev`` is planned as ``headland plan MASK --gsd 0.15`` does
 (default rover: 1.0 m wide, 1.5 m turning radius), once with the labelled lane ends in place of the
@@ -17,7 +17,10 @@ its labels moved with it (fields the planner was not tuned on, whose truth is kn
 plans every mask with its rows grown (or, negative, shrunk) by that many pixels a side, as a
 segmenter that draws canopies fuller or thinner would give it; ``--missing-vines N`` cuts N vines
 out of every mask's rows (discs 1 m across at random row pixels, the same ones every run), as a
-field with dead vines, or a segmenter that misses some, would give it.
+field with dead vines, or a segmenter that misses some, would give it; ``--specks N`` adds N specks
+of row (discs 0.45 m across) to every mask's free ground, at least 1 m from any row, as a segmenter's
+noise, a bush or a post would give it (a speck under a lane leg makes that field wrong: the rover
+cannot swerve in a lane, and the plan should say so).
 ``--sets synth-curved-dev synth-straight-dev`` plans the authors' synthetic dev masks the same
 way; a mask planned on a coarser working grid (rows over 40 px apart) is scored in its own pixels.
 """
@@ -85,8 +88,21 @@ def missing_vines(image: np.ndarray, count: int, vine_px: float, seed: int) -> n
     return out
 
 
+def specks(image: np.ndarray, count: int, speck_px: float, clear_px: float, seed: int) -> np.ndarray:
+    """A mask (0 = row, 255 = free) with ``count`` specks of row, discs ``speck_px`` across, at random
+    free pixels at least ``clear_px`` from any row pixel."""
+    rng = np.random.default_rng(seed)
+    radius = max(int(speck_px / 2), 1)
+    free = cv2.distanceTransform((image != 0).astype(np.uint8), cv2.DIST_L2, 5)
+    ys, xs = np.nonzero(free > clear_px + radius)
+    out = image.copy()
+    for k in rng.choice(len(xs), min(count, len(xs)), replace=False):
+        cv2.circle(out, (int(xs[k]), int(ys[k])), radius, 0, -1)
+    return out
+
+
 def run_set(
-    folder: Path, source: str, out: Path, detect_model, degrees=0.0, scale=1.0, grow=0, missing=0
+    folder: Path, source: str, out: Path, detect_model, degrees=0.0, scale=1.0, grow=0, missing=0, speck=0
 ) -> dict:
     truth = read_waypoints(folder)
     figures = dict(
@@ -105,11 +121,14 @@ def run_set(
     for name, (xy, labels) in tqdm(sorted(truth.items()), desc=f"{folder.name} ({source})", leave=False):
         figures["fields"] += 1
         mask_path = folder / f"{name}.png"
-        if degrees or scale != 1.0 or grow or missing:
+        if degrees or scale != 1.0 or grow or missing or speck:
             image, xy = transformed(cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE), xy, degrees, scale)
             image = grown(image, grow) if grow else image
             # A vine is about a metre across; the seed is the mask's number.
             image = missing_vines(image, missing, scale / GSD_M, int(name[3:])) if missing else image
+            image = (
+                specks(image, speck, 0.45 * scale / GSD_M, scale / GSD_M, int(name[3:])) if speck else image
+            )
             mask_path = out / folder.name / source / f"{name}.png"
             mask_path.parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(mask_path), image)
@@ -157,6 +176,9 @@ def main() -> None:
     )
     parser.add_argument("--grow", type=int, default=0, help="grow every row by PX a side (negative: shrink)")
     parser.add_argument("--missing-vines", type=int, default=0, help="cut N vines (1 m) out of every mask")
+    parser.add_argument(
+        "--specks", type=int, default=0, help="add N specks of row to every mask's free ground"
+    )
     args = parser.parse_args()
     cv2.setNumThreads(1)
     sources = [args.only] if args.only else ["labels", "model"]
@@ -185,6 +207,7 @@ def main() -> None:
                     args.scale,
                     args.grow,
                     args.missing_vines,
+                    args.specks,
                 )
                 t = np.array(f["times"]) if f["times"] else np.array([np.nan])
                 lines.append(
