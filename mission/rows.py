@@ -195,24 +195,23 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
     reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
     crack = max(END_CRACK_PX, pieces.width_px)
     chains = [np.concatenate(chain) for chain in chains]
-    if spacing_px <= 0:  # pieces unjoined: none lies along another, no gap is a missing vine
-        rows = [
-            Row(_resample(_lengthened(chain, pieces.mask, half, reach, crack), STEP_PX)) for chain in chains
-        ]
-        return sorted((r for r in rows if len(r.points_px) >= 2), key=lambda r: -r.length_px)
     # Nearer to a row's centreline than a row width (and than a third of a spacing, where rows
     # stand close) is on that row.
     within = min(pieces.width_px, spacing_px / 3)
-    owner = np.zeros(pieces.mask.shape, np.int32)  # 1 + the chain of each row's pixels
-    for k, chain in enumerate(chains):
-        if polyline_length(chain) >= spacing_px:
-            line = np.rint(chain).astype(np.int32).reshape(-1, 1, 2)
-            cv2.polylines(owner, [line], False, k + 1, 2 * int(round(within)) + 1)
+    owner = None  # pieces unjoined (no spacing): none lies along another, no gap is a missing vine
+    if spacing_px > 0:
+        owner = np.zeros(pieces.mask.shape, np.int32)  # 1 + the chain of each row's pixels
+        for k, chain in enumerate(chains):
+            if polyline_length(chain) >= spacing_px:
+                line = np.rint(chain).astype(np.int32).reshape(-1, 1, 2)
+                cv2.polylines(owner, [line], False, k + 1, 2 * int(round(within)) + 1)
     missing = END_CRACK_SPACINGS * spacing_px
     rows = [
         Row(_resample(_lengthened(chain, pieces.mask, half, reach, crack, missing, owner, k + 1), STEP_PX))
         for k, chain in enumerate(chains)
     ]
+    if owner is None:
+        return sorted((r for r in rows if len(r.points_px) >= 2), key=lambda r: -r.length_px)
     return _off_longer_rows(rows, chains, pieces.mask.shape, within)
 
 
@@ -481,7 +480,8 @@ def _lengthened(
         row[on] = mask[xy[on, 1], xy[on, 0]]
         foreign = np.zeros(len(t), bool)
         if owner is not None:
-            foreign[on] = (owner[xy[on, 1], xy[on, 0]] != 0) & (owner[xy[on, 1], xy[on, 0]] != own)
+            whose = owner[xy[on, 1], xy[on, 0]]
+            foreign[on] = (whose != 0) & (whose != own)
         # On from run to run of row pixels along the ray, across cracks (the row's last vine, or
         # a bush, drawn just apart) and gaps of a missing vine that lead to no other row.
         ahead = np.flatnonzero(row)
