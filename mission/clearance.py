@@ -41,6 +41,7 @@ class RowOutline:
         h, w = mask.shape
         self._pad = pad_px
         canvas = np.ones((h + 2 * pad_px, w + 2 * pad_px), np.uint8)
+        bordered = np.pad(mask, 1)  # rays that leave the image read its off-row border
         edges, owner = [], []
         for k, row in enumerate(rows):
             # The centreline was drawn on to the row's ends; the rounded ends of the outline
@@ -55,7 +56,7 @@ class RowOutline:
             tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
             normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1)
             left, right = (
-                median_filter(_extent(mask, line, sign * normal, reach_px), size=size, mode="nearest")
+                median_filter(_extent(bordered, line, sign * normal, reach_px), size=size, mode="nearest")
                 for sign in (1.0, -1.0)
             )
             edge = _edge(line, tangent, normal, left, right)
@@ -284,30 +285,31 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
 
 
-def _extent(mask: np.ndarray, line: np.ndarray, direction: np.ndarray, reach_px: float) -> np.ndarray:
+def _extent(bordered: np.ndarray, line: np.ndarray, direction: np.ndarray, reach_px: float) -> np.ndarray:
     """How far (px, to the pixel edge) row pixels run on from each centreline point along
-    ``direction``: the row's half width on that side."""
+    ``direction``: the row's half width on that side. ``bordered``: the mask with a one-pixel
+    border of ground round it."""
     t = np.arange(0.0, reach_px + RAY_STEP_PX, RAY_STEP_PX)
     # Most rays leave the row within its half width: the first half of the samples, then the
     # rest for the rays still on it.
     near = (len(t) + 1) // 2
-    gone = _first_off_row(mask, line, direction, t[:near])
+    gone = _first_off_row(bordered, line, direction, t[:near])
     on = np.flatnonzero(gone < 0)
     if len(on) and near < len(t):
-        further = _first_off_row(mask, line[on], direction[on], t[near:])
+        further = _first_off_row(bordered, line[on], direction[on], t[near:])
         gone[on] = np.where(further < 0, -1, further + near)
     gone = np.where(gone < 0, len(t) - 1, gone)
     return t[gone] - RAY_STEP_PX / 2
 
 
-def _first_off_row(mask: np.ndarray, line: np.ndarray, direction: np.ndarray, t: np.ndarray) -> np.ndarray:
+def _first_off_row(bordered: np.ndarray, line: np.ndarray, direction: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Index into ``t`` of each ray's first sample off the row, -1 where every one is on it. The
     centreline point itself (t = 0) counts as on, even where the skeleton was drawn on past the
     row end."""
-    h, w = mask.shape
-    xy = np.rint(line[:, None, :] + t[None, :, None] * direction[:, None, :]).astype(int)
-    inside = (xy[..., 0] >= 0) & (xy[..., 0] < w) & (xy[..., 1] >= 0) & (xy[..., 1] < h)
-    row = np.zeros(xy.shape[:2], bool)
-    row[inside] = mask[xy[inside][:, 1], xy[inside][:, 0]]
+    h, w = bordered.shape
+    # Samples off the image all read its border: clipped to it, one flat look-up each.
+    x = np.clip(np.rint(line[:, 0, None] + t * direction[:, 0, None]).astype(np.intp) + 1, 0, w - 1)
+    y = np.clip(np.rint(line[:, 1, None] + t * direction[:, 1, None]).astype(np.intp) + 1, 0, h - 1)
+    row = bordered.ravel()[y * w + x]
     row[:, t == 0.0] = True
     return np.where(row.all(axis=1), -1, np.argmin(row, axis=1))
