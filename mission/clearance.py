@@ -186,22 +186,33 @@ class RowOutline:
         toward_a, toward_b = _unit(at_a - points), _unit(at_b - points)
         return da, db, toward_a, np.sum(toward_a * toward_b, 1) < -0.7
 
-    def kept_off(self, path_px: np.ndarray, distance_px: float) -> np.ndarray:
+    def kept_off(
+        self, path_px: np.ndarray, distance_px: float, below_px: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``path_px`` with each point that comes closer than ``distance_px`` to a row edge pushed
-        straight away from it by what it lacks, where that leaves it no nearer to any other row."""
+        straight away from it by what it lacks, where that leaves it no nearer to any other row;
+        and ``clearance_below`` of the path returned, up to ``below_px`` (at least ``distance_px``),
+        from the same looks."""
+        below_px = max(below_px, distance_px)
         path = np.asarray(path_px, float).copy()
+        clear = np.full(len(path), np.inf)
+        # Only points the drawn outline puts about that near need an exact look.
+        look = np.flatnonzero(self.coarse_clearance(path) < below_px + RASTER_ERROR_PX)
         for _ in range(2):
-            # Only points the drawn outline puts about that near need an exact look.
-            look = np.flatnonzero(self.coarse_clearance(path) < distance_px + RASTER_ERROR_PX)
-            d, at = self._nearest_edge(path[look], None, distance_px)
+            d, at = self._nearest_edge(path[look], None, below_px)
+            clear[look] = d
             near = (d < distance_px) & (d > 0)
             if not near.any():
                 break
             d, at, near = d[near], at[near], look[near]
             pushed = path[near] + (distance_px - d + 0.01)[:, None] * _unit(path[near] - at)
-            better = self.clearance(pushed, within_px=distance_px) > d
+            now = self.clearance(pushed, within_px=below_px)
+            better = now > d
             path[near[better]] = pushed[better]
-        return path
+            clear[near[better]] = now[better]
+            # A point that stayed would stay again: only the points pushed are looked at again.
+            look = near[better]
+        return path, clear
 
     def _nearest_edge(
         self, points_px: np.ndarray, row: int | None, within_px: float = np.inf
@@ -302,7 +313,9 @@ def _extent(bordered: np.ndarray, line: np.ndarray, direction: np.ndarray, reach
     return t[gone] - RAY_STEP_PX / 2
 
 
-def _first_off_row(bordered: np.ndarray, line: np.ndarray, direction: np.ndarray, t: np.ndarray) -> np.ndarray:
+def _first_off_row(
+    bordered: np.ndarray, line: np.ndarray, direction: np.ndarray, t: np.ndarray
+) -> np.ndarray:
     """Index into ``t`` of each ray's first sample off the row, -1 where every one is on it. The
     centreline point itself (t = 0) counts as on, even where the skeleton was drawn on past the
     row end."""

@@ -13,16 +13,23 @@ def polyline_length(points: np.ndarray) -> float:
 
 def densify(points: np.ndarray, step: float) -> np.ndarray:
     """Points every ``step`` or less along the polyline, its vertices included."""
+    return densify_at(points, step)[0]
+
+
+def densify_at(points: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """``densify``, and where each vertex of ``points`` is among the points returned."""
     if len(points) < 2:
-        return points
+        return points, np.arange(len(points))
     points = np.asarray(points, float)
     segment = points[1:] - points[:-1]
     n = np.maximum(np.ceil(np.sqrt((segment * segment).sum(axis=1)) / step).astype(int), 1)
     if len(n) == n.sum():  # dense already (a path the planner made at that step)
-        return points
+        return points, np.arange(len(points))
     which = np.repeat(np.arange(len(segment)), n)
-    fraction = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
-    return np.concatenate([points[which] + fraction[:, None] * segment[which], points[-1:]])
+    starts = np.cumsum(n) - n
+    fraction = (np.arange(n.sum()) - np.repeat(starts, n)) / np.repeat(n, n)
+    dense = np.concatenate([points[which] + fraction[:, None] * segment[which], points[-1:]])
+    return dense, np.concatenate([starts, [len(dense) - 1]])
 
 
 def resample(points: np.ndarray, step: float) -> np.ndarray:

@@ -21,6 +21,7 @@ from headland.mission.dubins import dubins_paths
 from headland.mission.headland_path import HeadlandGrid, headland_way
 from headland.mission.lane_path import (
     densify,
+    densify_at,
     end_direction,
     polyline_length,
     rows_beside,
@@ -161,18 +162,29 @@ class _Field:
         points.append(p + extra_px * h)
         return np.array(points), h
 
-    def simplified(self, points_px: np.ndarray, tolerance_px: float) -> np.ndarray:
+    def simplified(
+        self, points_px: np.ndarray, tolerance_px: float, near_px: np.ndarray | None = None
+    ) -> np.ndarray:
         """The path with fewest vertices within ``tolerance_px``, the tolerance tightened where
         cutting a curve would take the rover closer to a row than the path itself goes (or than
-        half its width, where the path keeps further off)."""
+        half its width, where the path keeps further off). ``near_px``: the path's points'
+        ``clearance_below`` ``self.near_px(tolerance_px)``, where the caller has it already."""
         # Every point of a Douglas-Peucker cut lies within the tolerance of the path it cuts, and
         # every point of that path within half a check step of a point looked at: a path that
         # keeps half a rover and both off the rows needs no look at the cut. (Whether a path
         # comes closer than a distance needs an exact look only near that distance: far cheaper
         # than its least clearance, which only a path closer than half a rover needs.)
-        points = densify(points_px, CHECK_STEP_PX)
-        near = self.outline.clearance_below(points, self.half_width_px + tolerance_px + CHECK_STEP_PX / 2)
-        if not np.any(near < self.half_width_px + tolerance_px + CHECK_STEP_PX / 2):
+        below = self.near_px(tolerance_px)
+        points, own = densify_at(points_px, CHECK_STEP_PX)
+        if near_px is None:
+            near = self.outline.clearance_below(points, below)
+        else:  # only the points put in between the path's own need a look
+            near = np.full(len(points), np.inf)
+            near[own] = near_px
+            between = np.ones(len(points), bool)
+            between[own] = False
+            near[between] = self.outline.clearance_below(points[between], below)
+        if not np.any(near < below):
             return simplify(points_px, tolerance_px)
         floor = self.half_width_px - 0.01
         if np.any(near < self.half_width_px):
@@ -182,6 +194,10 @@ class _Field:
             if tolerance_px < 0.05 or not self.outline.touches(densify(out, CHECK_STEP_PX), floor):
                 return out
             tolerance_px /= 2
+
+    def near_px(self, tolerance_px: float) -> float:
+        """How near to a row a path's points must come for ``simplified`` to look at its cuts."""
+        return self.half_width_px + tolerance_px + CHECK_STEP_PX / 2
 
     def touches(self, points_px: np.ndarray) -> bool:
         """Whether the polyline comes closer to a row than half the rover width."""
@@ -272,7 +288,9 @@ def plan_route(
         between = pairing.lanes[index].rows
         traced = outline.centred(densify(smooth(trace, spacing_px), CHECK_STEP_PX), between, spacing_px / 4)
         # Near a row end the middle is not defined (the cap is all round): off the cap instead.
-        traced = outline.kept_off(traced, half_width_px)
+        traced, traced_near = outline.kept_off(
+            traced, half_width_px, grid.near_px(rover.path_tolerance_m * px)
+        )
         entry, exit_ = traced[0], traced[-1]  # the lane's ends, in the middle of the strip too
         inward = end_direction(traced, True, spacing_px)
         outward = end_direction(traced, False, spacing_px)
@@ -287,12 +305,12 @@ def plan_route(
             [way_out[:1], outline.centred(way_out[1:-1], between, spacing_px / 4), way_out[-1:]]
         )
         # Past the rows' ends, off a row end's round cap by the rover's half width.
-        way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)])
-        way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)])
+        way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)[0]])
+        way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)[0]])
         lanes.append(
             (
                 index,
-                grid.simplified(traced, rover.path_tolerance_m * px),
+                grid.simplified(traced, rover.path_tolerance_m * px, traced_near),
                 -heading_in,
                 heading_out,
                 grid.simplified(way_in[::-1], rover.path_tolerance_m * px),
