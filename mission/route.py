@@ -44,6 +44,7 @@ class Leg:
     kind: str
     points_px: np.ndarray  # (N, 2)
     lane: int | None = None
+    least_px: float | None = None  # least clearance of the points, where planning measured it
 
 
 @dataclass
@@ -164,10 +165,11 @@ class _Field:
 
     def simplified(
         self, points_px: np.ndarray, tolerance_px: float, near_px: np.ndarray | None = None
-    ) -> np.ndarray:
+    ) -> tuple[np.ndarray, float | None]:
         """The path with fewest vertices within ``tolerance_px``, the tolerance tightened where
         cutting a curve would take the rover closer to a row than the path itself goes (or than
-        half its width, where the path keeps further off). ``near_px``: the path's points'
+        half its width, where the path keeps further off); and that path's least clearance,
+        where telling how close it comes took it. ``near_px``: the path's points'
         ``clearance_below`` ``self.near_px(tolerance_px)``, where the caller has it already."""
         # Every point of a Douglas-Peucker cut lies within the tolerance of the path it cuts, and
         # every point of that path within half a check step of a point looked at: a path that
@@ -185,14 +187,21 @@ class _Field:
             between[own] = False
             near[between] = self.outline.clearance_below(points[between], below)
         if not np.any(near < below):
-            return simplify(points_px, tolerance_px)
+            return simplify(points_px, tolerance_px), None
         floor = self.half_width_px - 0.01
         if np.any(near < self.half_width_px):
             floor = float(near.min()) - 0.01
         while True:
             out = simplify(points_px, tolerance_px)
-            if tolerance_px < 0.05 or not self.outline.touches(densify(out, CHECK_STEP_PX), floor):
-                return out
+            if tolerance_px < 0.05:
+                return out, None
+            # Whether the cut comes closer than the floor: from its least clearance (the checks'
+            # figure) unless the drawn outline alone shows it does.
+            dense = densify(out, CHECK_STEP_PX)
+            if not self.outline.touches_surely(dense, floor):
+                least = self.outline.least_clearance(dense)
+                if least >= floor:
+                    return out, least
             tolerance_px /= 2
 
     def near_px(self, tolerance_px: float) -> float:
@@ -310,21 +319,21 @@ def plan_route(
         lanes.append(
             (
                 index,
-                grid.simplified(traced, rover.path_tolerance_m * px, traced_near),
+                *grid.simplified(traced, rover.path_tolerance_m * px, traced_near),
                 -heading_in,
                 heading_out,
-                grid.simplified(way_in[::-1], rover.path_tolerance_m * px),
-                grid.simplified(way_out, rover.path_tolerance_m * px),
+                grid.simplified(way_in[::-1], rover.path_tolerance_m * px)[0],
+                grid.simplified(way_out, rover.path_tolerance_m * px)[0],
             )
         )
 
     legs: list[Leg] = []
     turn_failures = []
     exit_leg = None
-    for k, (index, path, inward, _, way_in, way_out) in enumerate(lanes):
+    for k, (index, path, least, inward, _, way_in, way_out) in enumerate(lanes):
         entry_points = way_in
         if k > 0:
-            _, _, _, prev_outward, _, prev_way_out = lanes[k - 1]
+            *_, prev_outward, _, prev_way_out = lanes[k - 1]
             turn, out_point, entry_point, ok = _turn(
                 (prev_way_out[-1], prev_outward),
                 (way_in[0], inward),
@@ -342,7 +351,7 @@ def plan_route(
             if not ok:
                 turn_failures.append(index)
         legs.append(Leg("entry", entry_points, index))
-        legs.append(Leg("lane", path, index))
+        legs.append(Leg("lane", path, index, least))
         exit_leg = Leg("exit", way_out, index)
         legs.append(exit_leg)
 
@@ -474,7 +483,9 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
     bad = []
     for i, leg in enumerate(route.legs):
         # Closer to a row edge than half the rover width is a crossing.
-        least = grid.outline.least_clearance(densify(leg.points_px, CHECK_STEP_PX))
+        least = leg.least_px
+        if least is None:
+            least = grid.outline.least_clearance(densify(leg.points_px, CHECK_STEP_PX))
         room_m = round((least - grid.half_width_px) * route.m_per_px, 3)
         if leg.kind == "lane":
             route.lane_clearance_m[leg.lane] = room_m
