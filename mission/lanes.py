@@ -177,9 +177,11 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
     each ray (-1: none), the distance to that row's centreline (inf where the ray has passed that
     row's end and glances off its tip) and the nearest point of it."""
     h, w = shape
-    ids = np.zeros((h, w), np.int32)
+    ids = np.zeros((h + 2, w + 2), np.int32)  # a border of no row round the image, for rays off it
     for k, row in enumerate(rows):
-        cv2.polylines(ids, [np.rint(row.points_px).astype(np.int32).reshape(-1, 1, 2)], False, k + 1, 3)
+        line = np.rint(row.points_px).astype(np.int32) + 1
+        cv2.polylines(ids, [line.reshape(-1, 1, 2)], False, k + 1, 3)
+    ids[[0, -1], :] = ids[:, [0, -1]] = 0  # what a row drew past the image is not seen there
     trees: dict[int, cKDTree] = {}
     out = []
     for k in range(len(rows)) if sources is None else sources:
@@ -215,15 +217,16 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
 def _first_row_met(
     ids: np.ndarray, origin, direction, own: int, start_px: float, stop_px: float
 ) -> np.ndarray:
-    """Index of the first row other than ``own`` (ids drawn 1-based) that each ray from ``origin``
-    along ``direction`` meets between ``start_px`` and ``stop_px``; -1 for none."""
+    """Index of the first row other than ``own`` (ids drawn 1-based, with a border of 0 round the
+    image) that each ray from ``origin`` along ``direction`` meets between ``start_px`` and
+    ``stop_px``; -1 for none."""
     h, w = ids.shape
     t = np.arange(start_px, stop_px, RAY_STEP_PX)
-    ray = np.rint(origin[:, None, :] + t[None, :, None] * direction[:, None, :]).astype(np.intp)
-    x, y = ray[..., 0], ray[..., 1]
-    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
-    seen = ids.ravel()[np.where(inside, y * w + x, 0)]
-    other = inside & (seen > 0) & (seen != own)
+    # Samples off the image read the border: clipped to it, one flat look-up each.
+    x = np.clip(np.rint(origin[:, 0, None] + t * direction[:, 0, None]).astype(np.intp) + 1, 0, w - 1)
+    y = np.clip(np.rint(origin[:, 1, None] + t * direction[:, 1, None]).astype(np.intp) + 1, 0, h - 1)
+    seen = ids.ravel()[y * w + x]
+    other = (seen > 0) & (seen != own)
     first = np.argmax(other, axis=1)
     rows = np.arange(len(origin))
     return np.where(other[rows, first], seen[rows, first] - 1, -1)

@@ -296,14 +296,16 @@ def _end_pose(chain: np.ndarray, at_start: bool, back_px: float = 0.0) -> tuple[
     # Only the first stretch of a long row counts: measured there when it reaches far enough.
     reach = max(3 * back_px, back_px + TANGENT_PX)
     head = pts[: 2 * int(reach) + 8]
-    along = np.linalg.norm(head - head[0], axis=1)
-    if along.max() < reach and len(head) < len(pts):
-        along = np.linalg.norm(pts - pts[0], axis=1)
+    along = np.sqrt(np.square(head - head[0]).sum(axis=1))
+    furthest = along.max()
+    if furthest < reach and len(head) < len(pts):
+        along = np.sqrt(np.square(pts - pts[0]).sum(axis=1))
+        furthest = along.max()
     else:
         pts = head
-    back = min(back_px, along.max() / 3)
+    back = min(back_px, furthest / 3)
     end = pts[int(np.argmax(along >= back))]
-    inner = pts[int(np.argmax(along >= min(back + TANGENT_PX, along.max())))]
+    inner = pts[int(np.argmax(along >= min(back + TANGENT_PX, furthest)))]
     out = end - inner
     return end, out / max(float(np.linalg.norm(out)), 1e-9)
 
