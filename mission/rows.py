@@ -187,14 +187,15 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
     ``spacing_px`` (the distance between neighbouring rows) sets how long a gap along a row may be,
     how far across the row its far side may lie, and how wide a missing vine's gap before a row's
     last vine is."""
-    chains = _bridge(pieces.chains, spacing_px, pieces.mask, pieces.width_px)
-    # Once more over the chains: a piece of a vine or two between gaps has no direction of its
-    # own to join by, but once joined to the row it continues on one side, its chain has.
-    chains = _bridge([np.concatenate(chain) for chain in chains], spacing_px, pieces.mask, pieces.width_px)
+    chains = pieces.chains
+    if spacing_px > 0:
+        chains = [np.concatenate(c) for c in _bridge(chains, spacing_px, pieces.mask, pieces.width_px)]
+        # Once more over the chains: a piece of a vine or two between gaps has no direction of its
+        # own to join by, but once joined to the row it continues on one side, its chain has.
+        chains = [np.concatenate(c) for c in _bridge(chains, spacing_px, pieces.mask, pieces.width_px)]
     half = pieces.width_px / 2
     reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
     crack = max(END_CRACK_PX, pieces.width_px)
-    chains = [np.concatenate(chain) for chain in chains]
     # Nearer to a row's centreline than a row width (and than a third of a spacing, where rows
     # stand close) is on that row.
     within = min(pieces.width_px, spacing_px / 3)
