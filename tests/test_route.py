@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 from headland.edge.spacing import row_width_px
 from headland.mission.clearance import RowOutline
 from headland.mission.dubins import dubins_paths
+from headland.mission.lane_path import densify, densify_at
 from headland.mission.lane_score import OVER_ROW_PX, match_lanes, px_over_rows, tolerance_px
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
 from headland.mission.route import _inside, _room_within, _sides, _tightest_radius, plan_route
@@ -340,3 +341,29 @@ def test_row_pixels_no_row_accounts_for_are_seen_by_the_checks_and_kept_off():
     over = [px_over_rows(mask, leg.points_px) for leg in route.legs]
     assert max(over) < OVER_ROW_PX or not route.checks["no_row_crossing"].passed
     assert route.passed  # the headland has room to turn round it
+
+
+@pytest.mark.parametrize("index", [0, 1])
+def test_what_the_planner_measures_once_and_reuses_is_what_looking_again_gives(index):
+    """A lane path's clearance comes from keeping it off the rows, and a lane leg's least clearance
+    from simplifying it; the simplifying and the checks reuse them instead of looking again. A
+    rover nearly as wide as the narrowest lane, so that lane paths come near their rows."""
+    field = generate_field(77, index, "curved")
+    m_per_px = ROW_SPACING_M / field.spacing
+    row_px = row_width_px(field.mask)
+    rover = RoverConfig(width_m=0.9 * (_narrowest_gap_px(field.rows) - row_px) * m_per_px)
+    pairing = find_lanes(field.mask, field.waypoints, field.labels)
+    half_px, below_px = rover.width_m / 2 / m_per_px, (rover.width_m / 2 + rover.path_tolerance_m) / m_per_px
+    pad_px = int(rover.fence_margin_m / m_per_px) + 4
+    outline = RowOutline(pairing.rows, field.mask, pairing.row_width_px, pairing.spacing_px, pad_px=pad_px)
+    for lane in pairing.lanes:
+        path = outline.centred(densify(lane.path_px, 1.0), lane.rows, pairing.spacing_px / 4)
+        kept, clear = outline.kept_off(path, half_px, below_px)
+        assert np.array_equal(clear, outline.clearance_below(kept, below_px))
+        dense, at = densify_at(kept, 0.5)
+        assert np.array_equal(dense[at], kept) and len(dense) > len(kept)
+    route = plan_route(field.mask, pairing, m_per_px, rover)
+    measured = [leg for leg in route.legs if leg.kind == "lane" and leg.least_px is not None]
+    assert measured  # the lanes narrowest for the rover
+    for leg in measured:
+        assert leg.least_px == outline.least_clearance(densify(leg.points_px, 1.0))
