@@ -80,6 +80,9 @@ class RowOutline:
         self._inside = canvas == 0
         self._inside[[0, -1], :] = self._inside[:, [0, -1]] = False
         self._last = np.array([canvas.shape[1] - 1, canvas.shape[0] - 1])
+        ringed = np.full((canvas.shape[0] + 2, canvas.shape[1] + 2), np.inf, np.float32)
+        ringed[1:-1, 1:-1] = self.coarse_px
+        self._ringed = ringed.ravel()  # coarse_px with a ring of inf round it, for flat look-ups
         self.origin_px = np.array([-pad_px, -pad_px], float)  # mask pixel of the drawing's (0, 0)
 
     def clearance(
@@ -93,11 +96,13 @@ class RowOutline:
     def coarse_clearance(self, points_px: np.ndarray) -> np.ndarray:
         """``clearance`` as the drawn outline gives it, within RASTER_ERROR_PX: for choosing a
         way rather than checking it; inf off the drawing."""
-        xy = np.rint(np.asarray(points_px, float).reshape(-1, 2) + self._pad).astype(np.intp)
-        on = np.minimum(np.maximum(xy, 0), self._last)
-        out = self.coarse_px[on[:, 1], on[:, 0]].astype(float)
-        out[(on != xy).any(axis=1)] = np.inf
-        return out
+        # Off the drawing every point reads the ring of inf round it.
+        xy = np.rint(np.asarray(points_px, float).reshape(-1, 2) + self._pad).astype(np.intp) + 1
+        x, y = (
+            np.minimum(np.maximum(xy[:, 0], 0), self._last[0] + 2),
+            np.minimum(np.maximum(xy[:, 1], 0), self._last[1] + 2),
+        )
+        return self._ringed[y * (self._last[0] + 3) + x].astype(float)
 
     def clearance_below(self, points_px: np.ndarray, distance_px: float) -> np.ndarray:
         """``clearance`` where a point is nearer than ``distance_px`` to a row edge, inf where it
@@ -321,8 +326,8 @@ def _first_off_row(
     row end."""
     h, w = bordered.shape
     # Samples off the image all read its border: clipped to it, one flat look-up each.
-    x = np.clip(np.rint(line[:, 0, None] + t * direction[:, 0, None]).astype(np.intp) + 1, 0, w - 1)
-    y = np.clip(np.rint(line[:, 1, None] + t * direction[:, 1, None]).astype(np.intp) + 1, 0, h - 1)
-    row = bordered.ravel()[y * w + x]
+    x = np.rint(line[:, 0, None] + t * direction[:, 0, None]).astype(np.intp) + 1
+    y = np.rint(line[:, 1, None] + t * direction[:, 1, None]).astype(np.intp) + 1
+    row = bordered.ravel()[np.minimum(np.maximum(y, 0), h - 1) * w + np.minimum(np.maximum(x, 0), w - 1)]
     row[:, t == 0.0] = True
     return np.where(row.all(axis=1), -1, np.argmin(row, axis=1))

@@ -81,11 +81,10 @@ def row_beside(rows: np.ndarray, origin: np.ndarray, direction: np.ndarray, reac
 
 def rows_beside(rows: np.ndarray, origin: np.ndarray, directions: np.ndarray, reach: float) -> np.ndarray:
     """``row_beside`` for each of ``directions`` (K, 2) from the one ``origin``."""
+    h, w = rows.shape
     t = np.arange(1.0, reach, 0.5)
-    xy = np.rint(origin + t[None, :, None] * directions[:, None, :]).astype(int)
-    inside = (
-        (xy[..., 0] >= 0) & (xy[..., 0] < rows.shape[1]) & (xy[..., 1] >= 0) & (xy[..., 1] < rows.shape[0])
-    )
-    seen = np.zeros(inside.shape, bool)
-    seen[inside] = rows[xy[inside][:, 1], xy[inside][:, 0]]
-    return seen.any(axis=1)
+    xy = np.rint(origin + t[None, :, None] * directions[:, None, :]).astype(np.intp)
+    x, y = xy[..., 0], xy[..., 1]
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    seen = rows.ravel()[np.minimum(np.maximum(y, 0), h - 1) * w + np.minimum(np.maximum(x, 0), w - 1)]
+    return np.logical_and(seen, inside).any(axis=1)
