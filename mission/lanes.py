@@ -223,9 +223,9 @@ def _first_row_met(
     h, w = ids.shape
     t = np.arange(start_px, stop_px, RAY_STEP_PX)
     # Samples off the image read the border: clipped to it, one flat look-up each.
-    x = np.clip(np.rint(origin[:, 0, None] + t * direction[:, 0, None]).astype(np.intp) + 1, 0, w - 1)
-    y = np.clip(np.rint(origin[:, 1, None] + t * direction[:, 1, None]).astype(np.intp) + 1, 0, h - 1)
-    seen = ids.ravel()[y * w + x]
+    x = np.rint(origin[:, 0, None] + t * direction[:, 0, None]).astype(np.intp) + 1
+    y = np.rint(origin[:, 1, None] + t * direction[:, 1, None]).astype(np.intp) + 1
+    seen = ids.ravel()[np.minimum(np.maximum(y, 0), h - 1) * w + np.minimum(np.maximum(x, 0), w - 1)]
     other = (seen > 0) & (seen != own)
     first = np.argmax(other, axis=1)
     rows = np.arange(len(origin))
