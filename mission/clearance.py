@@ -14,7 +14,7 @@ import numpy as np
 from scipy.ndimage import median_filter
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import densify
+from headland.mission.lane_path import clipped_flat, densify
 from headland.mission.rows import Row
 
 SAMPLE_PX = 1.0  # spacing of the edge points along each row
@@ -80,9 +80,8 @@ class RowOutline:
         self._inside = canvas == 0
         self._inside[[0, -1], :] = self._inside[:, [0, -1]] = False
         self._last = np.array([canvas.shape[1] - 1, canvas.shape[0] - 1])
-        ringed = np.full((canvas.shape[0] + 2, canvas.shape[1] + 2), np.inf, np.float32)
-        ringed[1:-1, 1:-1] = self.coarse_px
-        self._ringed = ringed.ravel()  # coarse_px with a ring of inf round it, for flat look-ups
+        self._ringed = np.full((canvas.shape[0] + 2, canvas.shape[1] + 2), np.inf, np.float32)
+        self._ringed[1:-1, 1:-1] = self.coarse_px  # with a ring of inf round it: off the drawing
         self.origin_px = np.array([-pad_px, -pad_px], float)  # mask pixel of the drawing's (0, 0)
 
     def clearance(
@@ -98,11 +97,7 @@ class RowOutline:
         way rather than checking it; inf off the drawing."""
         # Off the drawing every point reads the ring of inf round it.
         xy = np.rint(np.asarray(points_px, float).reshape(-1, 2) + self._pad).astype(np.intp) + 1
-        x, y = (
-            np.minimum(np.maximum(xy[:, 0], 0), self._last[0] + 2),
-            np.minimum(np.maximum(xy[:, 1], 0), self._last[1] + 2),
-        )
-        return self._ringed[y * (self._last[0] + 3) + x].astype(float)
+        return self._ringed.ravel()[clipped_flat(xy[:, 0], xy[:, 1], self._ringed.shape)].astype(float)
 
     def clearance_below(self, points_px: np.ndarray, distance_px: float) -> np.ndarray:
         """``clearance`` where a point is nearer than ``distance_px`` to a row edge, inf where it
@@ -324,10 +319,9 @@ def _first_off_row(
     """Index into ``t`` of each ray's first sample off the row, -1 where every one is on it. The
     centreline point itself (t = 0) counts as on, even where the skeleton was drawn on past the
     row end."""
-    h, w = bordered.shape
     # Samples off the image all read its border: clipped to it, one flat look-up each.
     x = np.rint(line[:, 0, None] + t * direction[:, 0, None]).astype(np.intp) + 1
     y = np.rint(line[:, 1, None] + t * direction[:, 1, None]).astype(np.intp) + 1
-    row = bordered.ravel()[np.minimum(np.maximum(y, 0), h - 1) * w + np.minimum(np.maximum(x, 0), w - 1)]
+    row = bordered.ravel()[clipped_flat(x, y, bordered.shape)]
     row[:, t == 0.0] = True
     return np.where(row.all(axis=1), -1, np.argmin(row, axis=1))

@@ -74,6 +74,13 @@ def end_direction(points: np.ndarray, at_start: bool, span_px: float) -> np.ndar
     return v if at_start else -v
 
 
+def clipped_flat(x: np.ndarray, y: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Flat indices into an image of ``shape`` (h, w) of the pixels (x, y), each clipped to the
+    image: a pixel off it reads the nearest edge pixel (a border the caller keeps empty)."""
+    h, w = shape
+    return np.minimum(np.maximum(y, 0), h - 1) * w + np.minimum(np.maximum(x, 0), w - 1)
+
+
 def row_beside(rows: np.ndarray, origin: np.ndarray, direction: np.ndarray, reach: float) -> bool:
     """Whether a row pixel lies within ``reach`` px of ``origin`` along ``direction``."""
     return bool(rows_beside(rows, origin, np.asarray(direction, float)[None], reach)[0])
@@ -86,5 +93,5 @@ def rows_beside(rows: np.ndarray, origin: np.ndarray, directions: np.ndarray, re
     xy = np.rint(origin + t[None, :, None] * directions[:, None, :]).astype(np.intp)
     x, y = xy[..., 0], xy[..., 1]
     inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
-    seen = rows.ravel()[np.minimum(np.maximum(y, 0), h - 1) * w + np.minimum(np.maximum(x, 0), w - 1)]
+    seen = rows.ravel()[clipped_flat(x, y, rows.shape)]
     return np.logical_and(seen, inside).any(axis=1)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import polyline_length, row_beside
+from headland.mission.lane_path import clipped_flat, polyline_length, row_beside
 from headland.mission.rows import STEP_PX, Row, find_rows, row_pieces
 
 RAY_STEP_PX = 1.0  # rows are drawn 3 px thick for the rays: a step of one cannot pass over one
@@ -220,12 +220,11 @@ def _first_row_met(
     """Index of the first row other than ``own`` (ids drawn 1-based, with a border of 0 round the
     image) that each ray from ``origin`` along ``direction`` meets between ``start_px`` and
     ``stop_px``; -1 for none."""
-    h, w = ids.shape
     t = np.arange(start_px, stop_px, RAY_STEP_PX)
     # Samples off the image read the border: clipped to it, one flat look-up each.
     x = np.rint(origin[:, 0, None] + t * direction[:, 0, None]).astype(np.intp) + 1
     y = np.rint(origin[:, 1, None] + t * direction[:, 1, None]).astype(np.intp) + 1
-    seen = ids.ravel()[np.minimum(np.maximum(y, 0), h - 1) * w + np.minimum(np.maximum(x, 0), w - 1)]
+    seen = ids.ravel()[clipped_flat(x, y, ids.shape)]
     other = (seen > 0) & (seen != own)
     first = np.argmax(other, axis=1)
     rows = np.arange(len(origin))

@@ -316,10 +316,11 @@ def plan_route(
         # Past the rows' ends, off a row end's round cap by the rover's half width.
         way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)[0]])
         way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)[0]])
+        path, least = grid.simplified(traced, rover.path_tolerance_m * px, traced_near)
         lanes.append(
             (
                 index,
-                *grid.simplified(traced, rover.path_tolerance_m * px, traced_near),
+                Leg("lane", path, index, least),
                 -heading_in,
                 heading_out,
                 grid.simplified(way_in[::-1], rover.path_tolerance_m * px)[0],
@@ -330,10 +331,10 @@ def plan_route(
     legs: list[Leg] = []
     turn_failures = []
     exit_leg = None
-    for k, (index, path, least, inward, _, way_in, way_out) in enumerate(lanes):
+    for k, (index, lane_leg, inward, _, way_in, way_out) in enumerate(lanes):
         entry_points = way_in
         if k > 0:
-            *_, prev_outward, _, prev_way_out = lanes[k - 1]
+            _, _, _, prev_outward, _, prev_way_out = lanes[k - 1]
             turn, out_point, entry_point, ok = _turn(
                 (prev_way_out[-1], prev_outward),
                 (way_in[0], inward),
@@ -351,7 +352,7 @@ def plan_route(
             if not ok:
                 turn_failures.append(index)
         legs.append(Leg("entry", entry_points, index))
-        legs.append(Leg("lane", path, index, least))
+        legs.append(lane_leg)
         exit_leg = Leg("exit", way_out, index)
         legs.append(exit_leg)
 
