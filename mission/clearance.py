@@ -111,8 +111,9 @@ class RowOutline:
         return out
 
     def touches(self, points_px: np.ndarray, distance_px: float) -> bool:
-        """Whether any point lies closer than ``distance_px`` to a row edge: a path that surely
-        does is told without an exact look."""
+        """Whether any point lies closer than ``distance_px`` (> 0) to a row edge: a path that
+        surely does is told without an exact look. (Inside a row the drawing reads -0.5 px at any
+        depth: how deep a path runs into a row is ``least_clearance``'s to tell.)"""
         points = np.asarray(points_px, float).reshape(-1, 2)
         coarse = self.coarse_clearance(points)
         if np.any(coarse < distance_px - RASTER_ERROR_PX):  # as touches_surely, on the same look-up
