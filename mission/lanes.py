@@ -28,6 +28,7 @@ MIN_LANE_SPACINGS = 1.5  # shorter stretches side by side are row ends passing, 
 SHORT_LANE_SPACINGS = 0.75  # ... unless waypoints mark both ends of one at least this long
 HOLE_SAMPLES = 3  # stretches of a row's view at most this many rays apart are next to each other
 BLIND_SPACINGS = 4.0  # how long a lane may be wider than the reach and still be the same lane
+RAYS_AT_ONCE = 1 << 15  # rays cast together, at most (their samples' memory)
 MAX_SPACING_PX = 100.0  # rows further apart are blocks of a field, not its row spacing
 SPACING_PIECES = 400  # the spacing is measured from this many of the longest row pieces at most
 MARK_SPACINGS = 1.0  # a waypoint marks a lane end within this many spacings of it
@@ -182,50 +183,58 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
         line = np.rint(row.points_px).astype(np.int32) + 1
         cv2.polylines(ids, [line.reshape(-1, 1, 2)], False, k + 1, 3)
     ids[[0, -1], :] = ids[:, [0, -1]] = 0  # what a row drew past the image is not seen there
+    sources = list(range(len(rows)) if sources is None else sources)
+    if not sources:
+        return []
+    # The rays of every row at once, each knowing its own row (drawn as 1 + its index).
+    at = [_samples(rows[k], every) for k in sources]
+    origin = np.concatenate([rows[k].points_px[a] for k, a in zip(sources, at, strict=True)])
+    normal = np.concatenate([_normals(rows[k].points_px)[a] for k, a in zip(sources, at, strict=True)])
+    own = np.concatenate([np.full(len(a), k + 1) for k, a in zip(sources, at, strict=True)])
+    split = np.cumsum([len(a) for a in at])[:-1]
     trees: dict[int, cKDTree] = {}
-    out = []
-    for k in range(len(rows)) if sources is None else sources:
-        row = rows[k]
-        at = _samples(row, every)
-        origin, normal = row.points_px[at], _normals(row.points_px)[at]
-        sides = []
-        for sign in (1.0, -1.0):
-            # Most rays meet a row within a few row spacings; only the others go on, stage by stage
-            # (each on from where the last stopped, on the same steps), to the reach.
-            neighbour = np.full(len(at), -1)
-            start = 1.0
-            for stop in (*(s for s in NEAR_PX if s < reach_px), reach_px):
-                far = np.flatnonzero(neighbour < 0)
-                if not len(far):
-                    break
-                neighbour[far] = _first_row_met(ids, origin[far], sign * normal[far], k + 1, start, stop)
-                start = stop
-            distance = np.full(len(at), np.inf)
-            across = np.zeros((len(at), 2))
-            for j in np.unique(neighbour[neighbour >= 0]):
-                mine = neighbour == j
-                if j not in trees:
-                    trees[j] = cKDTree(rows[j].points_px)
-                d, nearest = trees[j].query(origin[mine])
-                distance[mine] = np.where(_beyond_ends(rows[j], origin[mine], nearest), np.inf, d)
-                across[mine] = rows[j].points_px[nearest]
-            sides.append((neighbour, distance, across))
-        out.append(sides)
-    return out
+    sides = []
+    for sign in (1.0, -1.0):
+        # Most rays meet a row within a few row spacings; only the others go on, stage by stage
+        # (each on from where the last stopped, on the same steps), to the reach.
+        neighbour = np.full(len(origin), -1)
+        start = 1.0
+        for stop in (*(s for s in NEAR_PX if s < reach_px), reach_px):
+            far = np.flatnonzero(neighbour < 0)
+            if not len(far):
+                break
+            for chunk in np.array_split(far, max(1, len(far) // RAYS_AT_ONCE)):  # bounded memory
+                neighbour[chunk] = _first_row_met(
+                    ids, origin[chunk], sign * normal[chunk], own[chunk], start, stop
+                )
+            start = stop
+        distance = np.full(len(origin), np.inf)
+        across = np.zeros((len(origin), 2))
+        met = np.flatnonzero(neighbour >= 0)
+        met = met[np.argsort(neighbour[met], kind="stable")]
+        for mine in np.split(met, np.flatnonzero(np.diff(neighbour[met])) + 1) if len(met) else []:
+            j = int(neighbour[mine[0]])
+            if j not in trees:
+                trees[j] = cKDTree(rows[j].points_px)
+            d, nearest = trees[j].query(origin[mine])
+            distance[mine] = np.where(_beyond_ends(rows[j], origin[mine], nearest), np.inf, d)
+            across[mine] = rows[j].points_px[nearest]
+        sides.append((np.split(neighbour, split), np.split(distance, split), np.split(across, split)))
+    return [[tuple(part[i] for part in side) for side in sides] for i in range(len(sources))]
 
 
 def _first_row_met(
-    ids: np.ndarray, origin, direction, own: int, start_px: float, stop_px: float
+    ids: np.ndarray, origin, direction, own: np.ndarray, start_px: float, stop_px: float
 ) -> np.ndarray:
-    """Index of the first row other than ``own`` (ids drawn 1-based, with a border of 0 round the
-    image) that each ray from ``origin`` along ``direction`` meets between ``start_px`` and
-    ``stop_px``; -1 for none."""
+    """Index of the first row other than its ray's ``own`` (ids drawn 1-based, with a border of 0
+    round the image) that each ray from ``origin`` along ``direction`` meets between ``start_px``
+    and ``stop_px``; -1 for none."""
     t = np.arange(start_px, stop_px, RAY_STEP_PX)
     # Samples off the image read the border: clipped to it, one flat look-up each.
     x = np.rint(origin[:, 0, None] + t * direction[:, 0, None]).astype(np.intp) + 1
     y = np.rint(origin[:, 1, None] + t * direction[:, 1, None]).astype(np.intp) + 1
     seen = ids.ravel()[clipped_flat(x, y, ids.shape)]
-    other = (seen > 0) & (seen != own)
+    other = (seen > 0) & (seen != own[:, None])
     first = np.argmax(other, axis=1)
     rows = np.arange(len(origin))
     return np.where(other[rows, first], seen[rows, first] - 1, -1)
