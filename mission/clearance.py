@@ -79,7 +79,6 @@ class RowOutline:
         self._row_trees: dict[int, tuple[cKDTree, np.ndarray] | None] = {}
         self._inside = canvas == 0
         self._inside[[0, -1], :] = self._inside[:, [0, -1]] = False
-        self._last = np.array([canvas.shape[1] - 1, canvas.shape[0] - 1])
         self._ringed = np.full((canvas.shape[0] + 2, canvas.shape[1] + 2), np.inf, np.float32)
         self._ringed[1:-1, 1:-1] = self.coarse_px  # with a ring of inf round it: off the drawing
         self.origin_px = np.array([-pad_px, -pad_px], float)  # mask pixel of the drawing's (0, 0)
@@ -244,8 +243,8 @@ class RowOutline:
         tree, edge = found
         d, i = tree.query(points, distance_upper_bound=within_px)
         # The drawing's border is never inside a row: a point off the drawing reads it.
-        xy = np.minimum(np.maximum(np.rint(points + self._pad).astype(np.intp), 0), self._last)
-        inside = self._inside[xy[:, 1], xy[:, 0]]
+        xy = np.rint(points + self._pad).astype(np.intp)
+        inside = self._inside.ravel()[clipped_flat(xy[:, 0], xy[:, 1], self._inside.shape)]
         # Inside a row is nearer than anything outside: its depth is always looked up.
         deep = np.flatnonzero(inside & (i == len(edge)))
         if len(deep):

@@ -17,7 +17,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import polyline_length, resample, row_beside, smooth
+from headland.mission.lane_path import clipped_flat, polyline_length, resample, row_beside, smooth
 
 STEP_PX = 2.0  # spacing of the centreline vertices
 MIN_PIECE_PX = 4.0  # skeleton branches shorter than this are spurs of a blobby row end
@@ -188,24 +188,23 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
     how far across the row its far side may lie, and how wide a missing vine's gap before a row's
     last vine is."""
     chains = pieces.chains
-    if spacing_px > 0:
-        chains = [np.concatenate(c) for c in _bridge(chains, spacing_px, pieces.mask, pieces.width_px)]
-        # Once more over the chains: a piece of a vine or two between gaps has no direction of its
-        # own to join by, but once joined to the row it continues on one side, its chain has.
-        chains = [np.concatenate(c) for c in _bridge(chains, spacing_px, pieces.mask, pieces.width_px)]
-    half = pieces.width_px / 2
-    reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
-    crack = max(END_CRACK_PX, pieces.width_px)
     # Nearer to a row's centreline than a row width (and than a third of a spacing, where rows
     # stand close) is on that row.
     within = min(pieces.width_px, spacing_px / 3)
     owner = None  # pieces unjoined (no spacing): none lies along another, no gap is a missing vine
     if spacing_px > 0:
+        chains = [np.concatenate(c) for c in _bridge(chains, spacing_px, pieces.mask, pieces.width_px)]
+        # Once more over the chains: a piece of a vine or two between gaps has no direction of its
+        # own to join by, but once joined to the row it continues on one side, its chain has.
+        chains = [np.concatenate(c) for c in _bridge(chains, spacing_px, pieces.mask, pieces.width_px)]
         owner = np.zeros(pieces.mask.shape, np.int32)  # 1 + the chain of each row's pixels
         for k, chain in enumerate(chains):
             if polyline_length(chain) >= spacing_px:
                 line = np.rint(chain).astype(np.int32).reshape(-1, 1, 2)
                 cv2.polylines(owner, [line], False, k + 1, 2 * int(round(within)) + 1)
+    half = pieces.width_px / 2
+    reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
+    crack = max(END_CRACK_PX, pieces.width_px)
     missing = END_CRACK_SPACINGS * spacing_px
     rows = [
         Row(_resample(_lengthened(chain, pieces.mask, half, reach, crack, missing, owner, k + 1), STEP_PX))
@@ -477,14 +476,14 @@ def _lengthened(
     ends = []
     for at_start in (True, False):
         end, outward = _end_pose(chain, at_start)
-        xy = np.rint(end + t[:, None] * outward).astype(int)
+        xy = np.rint(end + t[:, None] * outward).astype(np.intp)
         on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
-        row = np.zeros(len(t), bool)
-        row[on] = mask[xy[on, 1], xy[on, 0]]
+        at = clipped_flat(xy[:, 0], xy[:, 1], mask.shape)
+        row = np.logical_and(on, mask.ravel()[at])
         foreign = np.zeros(len(t), bool)
         if owner is not None:
-            whose = owner[xy[on, 1], xy[on, 0]]
-            foreign[on] = (whose != 0) & (whose != own)
+            whose = owner.ravel()[at]
+            foreign = on & (whose != 0) & (whose != own)
         # On from run to run of row pixels along the ray, across cracks (the row's last vine, or
         # a bush, drawn just apart) and gaps of a missing vine that lead to no other row.
         ahead = np.flatnonzero(row)
