@@ -64,13 +64,13 @@ class RowOutline:
             owner.append(np.full(len(edge), k))
             cv2.fillPoly(canvas, [np.rint(edge * 8 + self._pad * 8).astype(np.int32)], 0, cv2.LINE_8, 3)
         # Pixel centre to the nearest outline pixel's centre: the edge is half a pixel nearer.
-        self.coarse_px = cv2.distanceTransform(canvas, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) - 0.5
+        self.coarse_px = _distance_to_outline(canvas) - 0.5
         stray = _stray_pixels(mask, canvas, self.coarse_px, pad_px)
         if len(stray):
             # Obstacles all the same (a row's end its skeleton lost, a bush): the checks and the
             # ways round must see every row pixel a rover would meet, not only the rows found.
             canvas[stray[:, 1] + pad_px, stray[:, 0] + pad_px] = 0
-            self.coarse_px = cv2.distanceTransform(canvas, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) - 0.5
+            self.coarse_px = _distance_to_outline(canvas) - 0.5
             edges.append(_pixel_outline(stray))
             owner.append(np.full(len(edges[-1]), len(rows)))  # after every row: no row's own
         self.edge_px = np.concatenate(edges) if edges else np.zeros((0, 2))
@@ -268,6 +268,21 @@ def _edge(line, tangent, normal, left, right) -> np.ndarray:
     return np.concatenate(
         [line + left[:, None] * normal, caps[0], (line - right[:, None] * normal)[::-1], caps[1]]
     )
+
+
+def _distance_to_outline(canvas: np.ndarray) -> np.ndarray:
+    """Distance (px, float32) from each pixel centre of ``canvas`` to the nearest 0 pixel's centre.
+
+    OpenCV's exact transform rounds its square roots loosely, and not the same way from one call
+    to the next in a long-lived process: a daemon would plan the same mask one way or another (a
+    tie between two ways out of a lane, broken by that last bit). The true distance is the root of
+    a whole number of px², which its figure gives back exactly (up to 2,048 px, far beyond
+    any clearance asked): rooted again, it is the same every time.
+    """
+    d = cv2.distanceTransform(canvas, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    np.multiply(d, d, out=d)
+    np.rint(d, out=d)
+    return np.sqrt(d, out=d)
 
 
 def _stray_pixels(mask: np.ndarray, canvas: np.ndarray, coarse_px: np.ndarray, pad_px: int) -> np.ndarray:

@@ -367,3 +367,27 @@ def test_what_the_planner_measures_once_and_reuses_is_what_looking_again_gives(i
     assert measured  # the lanes narrowest for the rover
     for leg in measured:
         assert leg.least_px == outline.least_clearance(densify(leg.points_px, 1.0))
+
+
+def test_the_drawn_outline_gives_the_true_distances_to_the_last_bit():
+    """Every distance of the drawing is the root of a whole number of px², rounded once. OpenCV's
+    exact transform, on one thread (as on a companion computer told to keep a core free), was off
+    by a last bit at about a third of the pixels, and not the same third from one call to the
+    next: the same mask planned after others could turn out of a lane the other way (a tie
+    between two headings, in the 200-row field)."""
+    field = generate_field(77, 0, "curved")
+    pairing = find_lanes(field.mask, field.waypoints, field.labels)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        drawn = [
+            RowOutline(pairing.rows, field.mask, pairing.row_width_px, pairing.spacing_px, pad_px=20).coarse_px
+            for _ in range(2)
+        ]
+    finally:
+        cv2.setNumThreads(threads)
+    for coarse in drawn:
+        distance = coarse + np.float32(0.5)
+        assert distance.dtype == np.float32 and distance.max() > 20
+        true = np.sqrt(np.rint(distance.astype(np.float64) ** 2)).astype(np.float32)
+        assert np.array_equal(distance, true)
