@@ -468,7 +468,6 @@ def _lengthened(
     row's pixels; ``own``: this chain's): the last vine of a row beyond a missing one."""
     if len(chain) < 2:
         return chain
-    h, w = mask.shape
     step = 0.5
     t = np.arange(step, at_most_px, step)
     crack = int(np.ceil(crack_px / step)) + 1  # samples off the row a crack spans, either rounding
@@ -476,29 +475,44 @@ def _lengthened(
     ends = []
     for at_start in (True, False):
         end, outward = _end_pose(chain, at_start)
-        xy = np.rint(end + t[:, None] * outward).astype(np.intp)
-        on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
-        at = clipped_flat(xy[:, 0], xy[:, 1], mask.shape)
-        row = np.logical_and(on, mask.ravel()[at])
-        foreign = np.zeros(len(t), bool)
-        if owner is not None:
-            whose = owner.ravel()[at]
-            foreign = on & (whose != 0) & (whose != own)
-        # On from run to run of row pixels along the ray, across cracks (the row's last vine, or
-        # a bush, drawn just apart) and gaps of a missing vine that lead to no other row.
-        ahead = np.flatnonzero(row)
-        reach, last = 0.0, -1
-        if len(ahead):
-            breaks = np.flatnonzero(np.diff(ahead) > 1)
-            for first, final in zip(
-                np.r_[ahead[0], ahead[breaks + 1]], np.r_[ahead[breaks], ahead[-1]], strict=True
-            ):
-                off = first - last - 1  # samples off the row before this run
-                if off > crack and (off > gap or foreign[first : final + 1].any()):
-                    break
-                reach, last = float(t[final]), final
+        # Where the row's last vine was cut at a slant, the skeleton bends into the cut over its
+        # last row width: the vines beyond lie along the row's line from further back.
+        _, line = _end_pose(chain, at_start, 2 * at_least_px)
+        reach = _reach_along(mask, end, outward, t, crack, gap, owner, own)
+        further = _reach_along(mask, end, line, t, crack, gap, owner, own)
+        if further > reach:
+            reach, outward = further, line
         ends.append(end + max(at_least_px, reach) * outward)
     return np.concatenate([[ends[0]], chain, [ends[1]]])
+
+
+def _reach_along(mask, end, outward, t, crack: int, gap: int, owner, own: int) -> float:
+    """How far the drawn row goes on from ``end`` along ``outward`` (samples ``t``), from run to
+    run of row pixels across ``crack`` samples off the row, or ``gap`` where they lead to no
+    other row's pixels."""
+    h, w = mask.shape
+    xy = np.rint(end + t[:, None] * outward).astype(np.intp)
+    on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
+    at = clipped_flat(xy[:, 0], xy[:, 1], mask.shape)
+    row = np.logical_and(on, mask.ravel()[at])
+    foreign = np.zeros(len(t), bool)
+    if owner is not None:
+        whose = owner.ravel()[at]
+        foreign = on & (whose != 0) & (whose != own)
+    # On from run to run of row pixels along the ray, across cracks (the row's last vine, or
+    # a bush, drawn just apart) and gaps of a missing vine that lead to no other row.
+    ahead = np.flatnonzero(row)
+    reach, last = 0.0, -1
+    if len(ahead):
+        breaks = np.flatnonzero(np.diff(ahead) > 1)
+        for first, final in zip(
+            np.r_[ahead[0], ahead[breaks + 1]], np.r_[ahead[breaks], ahead[-1]], strict=True
+        ):
+            off = first - last - 1  # samples off the row before this run
+            if off > crack and (off > gap or foreign[first : final + 1].any()):
+                break
+            reach, last = float(t[final]), final
+    return reach
 
 
 def _resample(points: np.ndarray, step_px: float) -> np.ndarray:
