@@ -30,6 +30,7 @@ JUNCTION_PX = 4.0  # gaps this short (or as wide as the row) are junctions split
 DRAWN_ON_SPACINGS = 2.0  # a row end is drawn on at most this far where the drawn row goes on
 END_CRACK_PX = 1.5  # ... across gaps this wide, or as wide as the row,
 END_CRACK_SPACINGS = 0.6  # ... or this many spacings: the last vine of a row beyond a missing one
+BENT_END_DEGREES = 10.0  # a row end's skeleton turned this far off its line: bent into a slanted cut
 LOST_PX = 1.5  # row pixels this much further from the skeleton than the row is wide: a lost band
 LOST_ROW_WIDTHS = 2.0  # ... if its own skeleton is this long
 _NEAR = np.ones((7, 7), np.uint8)  # "near a pixel": within 3 px
@@ -475,13 +476,15 @@ def _lengthened(
     ends = []
     for at_start in (True, False):
         end, outward = _end_pose(chain, at_start)
-        # Where the row's last vine was cut at a slant, the skeleton bends into the cut over its
-        # last row width: the vines beyond lie along the row's line from further back.
-        _, line = _end_pose(chain, at_start, 2 * at_least_px)
         reach = _reach_along(mask, end, outward, t, crack, gap, owner, own)
-        further = _reach_along(mask, end, line, t, crack, gap, owner, own)
-        if further > reach:
-            reach, outward = further, line
+        # Where the row was cut at a slant (a missing vine), the skeleton bends into the cut over
+        # its last row width: the vines beyond lie along the row's line from further back. (A
+        # straight end's own way is the row's: a speck a little off it is no vine of the row.)
+        _, line = _end_pose(chain, at_start, 2 * at_least_px)
+        if float(outward @ line) < np.cos(np.radians(BENT_END_DEGREES)):
+            further = _reach_along(mask, end, line, t, crack, gap, owner, own)
+            if further > reach:
+                reach, outward = further, line
         ends.append(end + max(at_least_px, reach) * outward)
     return np.concatenate([[ends[0]], chain, [ends[1]]])
 
