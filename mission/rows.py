@@ -30,7 +30,6 @@ JUNCTION_PX = 4.0  # gaps this short (or as wide as the row) are junctions split
 DRAWN_ON_SPACINGS = 2.0  # a row end is drawn on at most this far where the drawn row goes on
 END_CRACK_PX = 1.5  # ... across gaps this wide, or as wide as the row,
 END_CRACK_SPACINGS = 0.6  # ... or this many spacings: the last vine of a row beyond a missing one
-BENT_END_DEGREES = 10.0  # a row end's skeleton turned this far off its line: bent into a slanted cut
 LOST_PX = 1.5  # row pixels this much further from the skeleton than the row is wide: a lost band
 LOST_ROW_WIDTHS = 2.0  # ... if its own skeleton is this long
 _NEAR = np.ones((7, 7), np.uint8)  # "near a pixel": within 3 px
@@ -473,26 +472,28 @@ def _lengthened(
     t = np.arange(step, at_most_px, step)
     crack = int(np.ceil(crack_px / step)) + 1  # samples off the row a crack spans, either rounding
     gap = int(np.ceil(gap_px / step)) + 1
+    vine = int(np.ceil(2 * at_least_px / step))  # samples along a vine: a row width
     ends = []
     for at_start in (True, False):
         end, outward = _end_pose(chain, at_start)
-        reach = _reach_along(mask, end, outward, t, crack, gap, owner, own)
+        drawn = end + max(at_least_px, _reach_along(mask, end, outward, t, crack, gap, owner, own)) * outward
         # Where the row was cut at a slant (a missing vine), the skeleton bends into the cut over
-        # its last row width: the vines beyond lie along the row's line from further back. (A
-        # straight end's own way is the row's: a speck a little off it is no vine of the row.)
-        _, line = _end_pose(chain, at_start, 2 * at_least_px)
-        if float(outward @ line) < np.cos(np.radians(BENT_END_DEGREES)):
-            further = _reach_along(mask, end, line, t, crack, gap, owner, own)
-            if further > reach:
-                reach, outward = further, line
-        ends.append(end + max(at_least_px, reach) * outward)
+        # its last row width, and its end sits in the corner of the cut: the vines beyond lie
+        # along the row's line from a row width back. A vine there is at least as long as the
+        # row is wide (a speck beyond a gap is no vine of the row). Only a vine the end's own
+        # way missed, beyond a gap, moves the end: not the last pixel or two of a straight end.
+        back, line = _end_pose(chain, at_start, 2 * at_least_px)
+        reach = _reach_along(mask, back, line, t, crack, gap, owner, own, vine)
+        if float((back + reach * line - drawn) @ line) > crack_px:
+            drawn = back + reach * line
+        ends.append(drawn)
     return np.concatenate([[ends[0]], chain, [ends[1]]])
 
 
-def _reach_along(mask, end, outward, t, crack: int, gap: int, owner, own: int) -> float:
+def _reach_along(mask, end, outward, t, crack: int, gap: int, owner, own: int, vine: int = 0) -> float:
     """How far the drawn row goes on from ``end`` along ``outward`` (samples ``t``), from run to
     run of row pixels across ``crack`` samples off the row, or ``gap`` where they lead to no
-    other row's pixels."""
+    other row's pixels, onto a run at least ``vine`` samples long."""
     h, w = mask.shape
     xy = np.rint(end + t[:, None] * outward).astype(np.intp)
     on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
@@ -503,18 +504,23 @@ def _reach_along(mask, end, outward, t, crack: int, gap: int, owner, own: int) -
         whose = owner.ravel()[at]
         foreign = on & (whose != 0) & (whose != own)
     # On from run to run of row pixels along the ray, across cracks (the row's last vine, or
-    # a bush, drawn just apart) and gaps of a missing vine that lead to no other row.
+    # a bush, drawn just apart) and gaps of a missing vine that lead to no other row; what lies
+    # beyond a gap counts once it is ``vine`` samples long.
     ahead = np.flatnonzero(row)
-    reach, last = 0.0, -1
+    reach, last, beyond = 0.0, -1, None  # beyond: where what lies past the last gap began
     if len(ahead):
         breaks = np.flatnonzero(np.diff(ahead) > 1)
         for first, final in zip(
             np.r_[ahead[0], ahead[breaks + 1]], np.r_[ahead[breaks], ahead[-1]], strict=True
         ):
             off = first - last - 1  # samples off the row before this run
-            if off > crack and (off > gap or foreign[first : final + 1].any()):
-                break
-            reach, last = float(t[final]), final
+            if off > crack:
+                if off > gap or foreign[first : final + 1].any():
+                    break
+                beyond = first
+            last = final
+            if beyond is None or final - beyond + 1 >= vine:
+                reach = float(t[final])
     return reach
 
 
