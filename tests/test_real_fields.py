@@ -76,6 +76,22 @@ def test_vines_missing_from_the_rows_open_no_lane_and_end_none_short(truth, name
     assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
 
 
+@pytest.mark.parametrize("name", ["img13", "img44"])
+def test_a_rows_last_vine_beyond_a_slanted_cut_is_where_its_lane_ends(name):
+    # At 80 missing vines, the skeleton of one row bent into a slanted cut near its end, and the
+    # row was drawn on the way it bent, past its last vine: the lane ended 17 px (img13) and 10 px
+    # (img44) short of its labelled end, and the plan said every check passed.
+    folder = DATA.parent / "real-straight-dev"
+    xy, labels = read_waypoints(folder)[name]
+    mask = _vines_missing(read_mask_png(folder / f"{name}.png"), 80, int(name[3:]))
+    labelled = labelled_lanes(xy, labels)
+    pairing = find_lanes(mask, xy, labels)
+    matched = match_lanes(
+        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
+    )
+    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
+
+
 def test_the_headlands_follow_the_labels(truth):
     """Each lane starts at its class-0 end: the waypoints' votes turn the whole field."""
     xy, labels = truth["img104"]
