@@ -460,12 +460,13 @@ def _lengthened(
     owner: np.ndarray | None = None,
     own: int = 0,
 ) -> np.ndarray:
-    """The chain drawn on at both ends as far as the drawn row goes on straight ahead, across
-    cracks up to ``crack_px`` wide: thinning stops half a row width short of the end of a row, and
-    where the ends of neighbouring rows run together in the drawing, at the junction, short of
-    where the rows end; a row's last vine may be drawn just apart. Across gaps up to ``gap_px``
-    as well, onto row pixels that no other row's chain owns (``owner``: 1 + the chain of each
-    row's pixels; ``own``: this chain's): the last vine of a row beyond a missing one."""
+    """The chain drawn on at both ends as far as the drawn row goes on straight ahead (or along
+    the row's line, where the end bent into a slanted cut), across cracks up to ``crack_px``
+    wide: thinning stops half a row width short of the end of a row, and where the ends of
+    neighbouring rows run together in the drawing, at the junction, short of where the rows end;
+    a row's last vine may be drawn just apart. Across gaps up to ``gap_px`` as well, onto row
+    pixels that no other row's chain owns (``owner``: 1 + the chain of each row's pixels;
+    ``own``: this chain's): the last vine of a row beyond a missing one."""
     if len(chain) < 2:
         return chain
     step = 0.5
@@ -490,7 +491,17 @@ def _lengthened(
     return np.concatenate([[ends[0]], chain, [ends[1]]])
 
 
-def _reach_along(mask, end, outward, t, crack: int, gap: int, owner, own: int, vine: int = 0) -> float:
+def _reach_along(
+    mask: np.ndarray,
+    end: np.ndarray,
+    outward: np.ndarray,
+    t: np.ndarray,
+    crack: int,
+    gap: int,
+    owner: np.ndarray | None,
+    own: int,
+    vine: int = 0,
+) -> float:
     """How far the drawn row goes on from ``end`` along ``outward`` (samples ``t``), from run to
     run of row pixels across ``crack`` samples off the row, or ``gap`` where they lead to no
     other row's pixels, onto a run at least ``vine`` samples long."""

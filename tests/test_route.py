@@ -380,10 +380,8 @@ def test_the_drawn_outline_gives_the_true_distances_to_the_last_bit():
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        drawn = [
-            RowOutline(pairing.rows, field.mask, pairing.row_width_px, pairing.spacing_px, pad_px=20).coarse_px
-            for _ in range(2)
-        ]
+        args = (pairing.rows, field.mask, pairing.row_width_px, pairing.spacing_px)
+        drawn = [RowOutline(*args, pad_px=20).coarse_px for _ in range(2)]
     finally:
         cv2.setNumThreads(threads)
     for coarse in drawn:
