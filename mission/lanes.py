@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import clipped_flat, polyline_length, row_beside
+from headland.mission.lane_path import clipped_flat, end_direction, polyline_length, row_beside, rows_beside
 from headland.mission.rows import STEP_PX, Row, find_rows, row_pieces
 
 RAY_STEP_PX = 1.0  # rows are drawn 3 px thick for the rays: a step of one cannot pass over one
@@ -33,6 +33,7 @@ MAX_SPACING_PX = 100.0  # rows further apart are blocks of a field, not its row 
 SPACING_PIECES = 400  # the spacing is measured from this many of the longest row pieces at most
 MARK_SPACINGS = 1.0  # a waypoint marks a lane end within this many spacings of it
 STRIP_SPACINGS = 30.0  # longest free strip between two rows from a lane's end out to a headland
+AHEAD_SPACINGS = (0.25, 3.0)  # a waypoint this far ahead of a lane's end, in its strip, draws it on
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,8 @@ def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePair
     rows = find_rows(pieces, spacing)
     paths, short = _lane_paths(rows, mask.shape, spacing)
     paths += _marked_at_both_ends(short, paths, xy, np.asarray(labels))
-    pairing = _named_by_waypoints(_ordered(paths), xy, np.asarray(labels), spacing)
+    lanes = _drawn_on_to_waypoints(_ordered(paths), xy, mask, spacing)
+    pairing = _named_by_waypoints(lanes, xy, np.asarray(labels), spacing)
     # A waypoint that marks no lane end but stands at the mouth of a free strip between rows that
     # leads to no lane points at a lane the rows did not give; anywhere else it is a false detection.
     paths = cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes])) if pairing.lanes else None
@@ -401,6 +403,56 @@ def _ordered(paths: list[tuple[tuple[int, int], np.ndarray]]) -> list[Lane]:
         lanes.append(Lane(k, path, pair))
         previous = path
     return lanes
+
+
+def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: float) -> list[Lane]:
+    """Each lane drawn on, straight, to a waypoint that stands ahead of its end in its own strip
+    (within a third of a spacing of its line), as far as rows still stand on both sides: where rows
+    break up towards their ends (thin canopies, dead vines), the rows found end short of where the
+    drawn rows do, and the waypoint marks where the lane does."""
+    if not lanes or not len(xy):
+        return lanes
+    gap = int(np.ceil(spacing / 2))  # samples (1 px) along a row that may miss it: a vine or two
+    drawn = []
+    for lane in lanes:
+        path = lane.path_px
+        for at_start in (True, False):
+            end = path[0] if at_start else path[-1]
+            outward = end_direction(path, at_start, spacing) * (-1.0 if at_start else 1.0)
+            rel = xy - end
+            ahead = rel @ outward
+            across = np.abs(rel[:, 0] * outward[1] - rel[:, 1] * outward[0])
+            mine = (across < spacing / 3) & (ahead > AHEAD_SPACINGS[0] * spacing)
+            mine &= ahead <= AHEAD_SPACINGS[1] * spacing
+            if not mine.any():
+                continue
+            steps = np.arange(1.0, float(ahead[mine].min()) + 1e-9, 1.0)
+            normal = np.array([-outward[1], outward[0]])
+            beside = np.array(
+                [
+                    rows_beside(mask, end + t * outward, np.array([normal, -normal]), 0.75 * spacing)
+                    for t in steps
+                ]
+            )
+            # Each row goes on to its last pixel before a longer miss than a gap; the lane to the
+            # shorter row's.
+            last = min(_last_before_gap(beside[:, 0], gap), _last_before_gap(beside[:, 1], gap))
+            if last < 0:
+                continue
+            more = end + steps[: last + 1, None] * outward
+            path = np.concatenate([more[::-1], path]) if at_start else np.concatenate([path, more])
+        drawn.append(Lane(lane.index, path, lane.rows))
+    return drawn
+
+
+def _last_before_gap(hit: np.ndarray, gap: int) -> int:
+    """The last index of ``hit`` that is True before a run of more than ``gap`` False; -1: none."""
+    last = -1
+    for i in np.flatnonzero(hit):
+        if i - last - 1 > gap:
+            break
+        last = int(i)
+    return last
 
 
 def _named_by_waypoints(lanes: list[Lane], xy, labels, spacing: float) -> LanePairing:
