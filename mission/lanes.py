@@ -406,13 +406,18 @@ def _ordered(paths: list[tuple[tuple[int, int], np.ndarray]]) -> list[Lane]:
 
 
 def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: float) -> list[Lane]:
-    """Each lane drawn on, straight, to a waypoint that stands ahead of its end in its own strip
-    (within a third of a spacing of its line), as far as rows still stand on both sides: where rows
-    break up towards their ends (thin canopies, dead vines), the rows found end short of where the
-    drawn rows do, and the waypoint marks where the lane does."""
+    """Each lane end that no waypoint marks drawn on, straight, to a waypoint that stands ahead of
+    it in its strip (within a third of a spacing of its line) and marks no other lane end, as far
+    as rows still stand on both sides: where rows break up towards their ends (thin canopies,
+    dead vines), the rows found end short of where the drawn rows do, and the waypoint marks
+    where the lane does."""
     if not lanes or not len(xy):
         return lanes
     gap = int(np.ceil(spacing / 2))  # samples (1 px) along a row that may miss it: a vine or two
+    near = AHEAD_SPACINGS[0] * spacing
+    ends = np.array([[lane.start_px, lane.end_px] for lane in lanes]).reshape(-1, 2)
+    # A waypoint this near a lane end marks that end where it is, and draws no other lane on.
+    marking = cKDTree(ends).query(xy)[0] <= near
     drawn = []
     for lane in lanes:
         path = lane.path_px
@@ -422,9 +427,8 @@ def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: flo
             rel = xy - end
             ahead = rel @ outward
             across = np.abs(rel[:, 0] * outward[1] - rel[:, 1] * outward[0])
-            mine = (across < spacing / 3) & (ahead > AHEAD_SPACINGS[0] * spacing)
-            mine &= ahead <= AHEAD_SPACINGS[1] * spacing
-            if not mine.any():
+            mine = ~marking & (across < spacing / 3) & (ahead > near) & (ahead <= AHEAD_SPACINGS[1] * spacing)
+            if not mine.any() or np.any(np.linalg.norm(rel, axis=1) <= near):
                 continue
             steps = np.arange(1.0, float(ahead[mine].min()) + 1e-9, 1.0)
             normal = np.array([-outward[1], outward[0]])
