@@ -92,6 +92,23 @@ def test_a_rows_last_vine_beyond_a_slanted_cut_is_where_its_lane_ends(name):
     assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
 
 
+def test_lanes_whose_rows_break_up_towards_their_ends_run_on_to_their_waypoints(truth):
+    # img142 with every row thinned by a pixel a side (a segmenter that draws canopies thinner):
+    # towards the top headland the rows are dotted lines, the rows found end 2-4 m short, and
+    # 24 of the 30 labelled lanes were found whole. Lanes 25 and 26, where the rows are broken
+    # up over more than three spacings, still end short.
+    xy, labels = truth["img142"]
+    cross = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    mask = cv2.erode(read_mask_png(DATA / "img142.png").astype(np.uint8), cross).astype(bool)
+    labelled = labelled_lanes(xy, labels)
+    pairing = find_lanes(mask, xy, labels)
+    matched = match_lanes(
+        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
+    )
+    hits = np.bincount(matched[matched >= 0], minlength=len(labelled))
+    assert np.all(np.delete(hits, [25, 26]) == 1), hits.tolist()
+
+
 def test_the_headlands_follow_the_labels(truth):
     """Each lane starts at its class-0 end: the waypoints' votes turn the whole field."""
     xy, labels = truth["img104"]
