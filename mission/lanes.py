@@ -34,6 +34,7 @@ SPACING_PIECES = 400  # the spacing is measured from this many of the longest ro
 MARK_SPACINGS = 1.0  # a waypoint marks a lane end within this many spacings of it
 STRIP_SPACINGS = 30.0  # longest free strip between two rows from a lane's end out to a headland
 AHEAD_SPACINGS = (0.25, 3.0)  # a waypoint this far ahead of a lane's end, in its strip, draws it on
+STRIP_HALF_SPACINGS = 0.4  # ... within this far of the lane's line: its strip, off the rows
 
 
 @dataclass(frozen=True)
@@ -406,11 +407,10 @@ def _ordered(paths: list[tuple[tuple[int, int], np.ndarray]]) -> list[Lane]:
 
 
 def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: float) -> list[Lane]:
-    """Each lane end that no waypoint marks drawn on, straight, to a waypoint that stands ahead of
-    it in its strip (within a third of a spacing of its line) and marks no other lane end, as far
-    as rows still stand on both sides: where rows break up towards their ends (thin canopies,
-    dead vines), the rows found end short of where the drawn rows do, and the waypoint marks
-    where the lane does."""
+    """Each lane end that no waypoint marks drawn on, straight, towards a waypoint that stands
+    ahead of it in its strip and marks no other lane end, as far as rows still stand on both
+    sides: where rows break up towards their ends (thin canopies, dead vines), the rows found end
+    short of where the drawn rows do, and the waypoint marks where the lane does."""
     if not lanes or not len(xy):
         return lanes
     gap = int(np.ceil(spacing / 2))  # samples (1 px) along a row that may miss it: a vine or two
@@ -427,23 +427,25 @@ def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: flo
             rel = xy - end
             ahead = rel @ outward
             across = np.abs(rel[:, 0] * outward[1] - rel[:, 1] * outward[0])
-            mine = ~marking & (across < spacing / 3) & (ahead > near) & (ahead <= AHEAD_SPACINGS[1] * spacing)
+            # In the strip (off the rows a half spacing either side, a curved lane drifting off
+            # the straight line on), and no more than 30 degrees off the way on.
+            mine = ~marking & (ahead > near) & (ahead <= AHEAD_SPACINGS[1] * spacing)
+            mine &= (across < STRIP_HALF_SPACINGS * spacing) & (across < np.tan(np.radians(30)) * ahead)
             if not mine.any() or np.any(np.linalg.norm(rel, axis=1) <= near):
                 continue
-            steps = np.arange(1.0, float(ahead[mine].min()) + 1e-9, 1.0)
-            normal = np.array([-outward[1], outward[0]])
+            target = rel[mine][np.argmin(ahead[mine])]
+            way = target / np.linalg.norm(target)
+            steps = np.arange(1.0, float(np.linalg.norm(target)) + 1e-9, 1.0)
+            normal = np.array([-way[1], way[0]])
             beside = np.array(
-                [
-                    rows_beside(mask, end + t * outward, np.array([normal, -normal]), 0.75 * spacing)
-                    for t in steps
-                ]
+                [rows_beside(mask, end + t * way, np.array([normal, -normal]), 0.75 * spacing) for t in steps]
             )
             # Each row goes on to its last pixel before a longer miss than a gap; the lane to the
             # shorter row's.
             last = min(_last_before_gap(beside[:, 0], gap), _last_before_gap(beside[:, 1], gap))
             if last < 0:
                 continue
-            more = end + steps[: last + 1, None] * outward
+            more = end + steps[: last + 1, None] * way
             path = np.concatenate([more[::-1], path]) if at_start else np.concatenate([path, more])
         drawn.append(Lane(lane.index, path, lane.rows))
     return drawn
