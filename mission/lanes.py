@@ -33,8 +33,10 @@ MAX_SPACING_PX = 100.0  # rows further apart are blocks of a field, not its row 
 SPACING_PIECES = 400  # the spacing is measured from this many of the longest row pieces at most
 MARK_SPACINGS = 1.0  # a waypoint marks a lane end within this many spacings of it
 STRIP_SPACINGS = 30.0  # longest free strip between two rows from a lane's end out to a headland
-AHEAD_SPACINGS = (0.25, 3.0)  # a waypoint this far ahead of a lane's end, in its strip, draws it on
+MARKS_SPACINGS = 0.25  # a waypoint this near a lane's end marks it there
+AHEAD_SPACINGS = (1.0, 3.0)  # one this far ahead of a lane's end, in its strip, draws it on
 STRIP_HALF_SPACINGS = 0.4  # ... within this far of the lane's line: its strip, off the rows
+FLANK_SPACINGS = 0.6  # ... and on as far as rows stand within this far on both sides
 
 
 @dataclass(frozen=True)
@@ -414,7 +416,10 @@ def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: flo
     if not lanes or not len(xy):
         return lanes
     gap = int(np.ceil(spacing / 2))  # samples (1 px) along a row that may miss it: a vine or two
-    near = AHEAD_SPACINGS[0] * spacing
+    near = MARKS_SPACINGS * spacing
+    # Rows about half a spacing off on both sides: one lane's strip, not the wider one beyond a
+    # short row's end, where two lanes' strips run together.
+    flank = FLANK_SPACINGS * spacing
     ends = np.array([[lane.start_px, lane.end_px] for lane in lanes]).reshape(-1, 2)
     # A waypoint this near a lane end marks that end where it is, and draws no other lane on.
     marking = cKDTree(ends).query(xy)[0] <= near
@@ -429,7 +434,7 @@ def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: flo
             across = np.abs(rel[:, 0] * outward[1] - rel[:, 1] * outward[0])
             # In the strip (off the rows a half spacing either side, a curved lane drifting off
             # the straight line on), and no more than 30 degrees off the way on.
-            mine = ~marking & (ahead > near) & (ahead <= AHEAD_SPACINGS[1] * spacing)
+            mine = ~marking & (ahead > AHEAD_SPACINGS[0] * spacing) & (ahead <= AHEAD_SPACINGS[1] * spacing)
             mine &= (across < STRIP_HALF_SPACINGS * spacing) & (across < np.tan(np.radians(30)) * ahead)
             if not mine.any() or np.any(np.linalg.norm(rel, axis=1) <= near):
                 continue
@@ -438,7 +443,7 @@ def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: flo
             steps = np.arange(1.0, float(np.linalg.norm(target)) + 1e-9, 1.0)
             normal = np.array([-way[1], way[0]])
             beside = np.array(
-                [rows_beside(mask, end + t * way, np.array([normal, -normal]), 0.75 * spacing) for t in steps]
+                [rows_beside(mask, end + t * way, np.array([normal, -normal]), flank) for t in steps]
             )
             # Each row goes on to its last pixel before a longer miss than a gap; the lane to the
             # shorter row's.
