@@ -410,9 +410,10 @@ def _ordered(paths: list[tuple[tuple[int, int], np.ndarray]]) -> list[Lane]:
 
 def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: float) -> list[Lane]:
     """Each lane end that no waypoint marks drawn on, straight, towards a waypoint that stands
-    ahead of it in its strip and marks no other lane end, as far as rows still stand on both
-    sides: where rows break up towards their ends (thin canopies, dead vines), the rows found end
-    short of where the drawn rows do, and the waypoint marks where the lane does."""
+    more than a spacing ahead of it in its strip and marks no other lane end, as far as rows still
+    stand on both sides: where rows break up towards their ends (thin canopies, dead vines), the
+    rows found end short of where the drawn rows do, and the waypoint marks where the lane does.
+    (Nearer, the rows found are trusted: the network's waypoints stray by up to a spacing.)"""
     if not lanes or not len(xy):
         return lanes
     gap = int(np.ceil(spacing / 2))  # samples (1 px) along a row that may miss it: a vine or two
