@@ -408,7 +408,7 @@ def _ordered(paths: list[tuple[tuple[int, int], np.ndarray]]) -> list[Lane]:
     return lanes
 
 
-def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask, spacing: float) -> list[Lane]:
+def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask: np.ndarray, spacing: float) -> list[Lane]:
     """Each lane end that no waypoint marks drawn on, straight, towards a waypoint that stands
     more than a spacing ahead of it in its strip and marks no other lane end, as far as rows still
     stand on both sides: where rows break up towards their ends (thin canopies, dead vines), the
