@@ -424,10 +424,13 @@ def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask: np.ndarray, 
     ends = np.array([[lane.start_px, lane.end_px] for lane in lanes]).reshape(-1, 2)
     # A waypoint this near a lane end marks that end where it is, and draws no other lane on.
     marking = cKDTree(ends).query(xy)[0] <= near
+    marked = cKDTree(xy).query(ends)[0] <= near
     drawn = []
-    for lane in lanes:
+    for k, lane in enumerate(lanes):
         path = lane.path_px
         for at_start in (True, False):
+            if marked[2 * k + (0 if at_start else 1)]:
+                continue
             end = path[0] if at_start else path[-1]
             outward = end_direction(path, at_start, spacing) * (-1.0 if at_start else 1.0)
             rel = xy - end
@@ -437,7 +440,7 @@ def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask: np.ndarray, 
             # the straight line on), and no more than 30 degrees off the way on.
             mine = ~marking & (ahead > AHEAD_SPACINGS[0] * spacing) & (ahead <= AHEAD_SPACINGS[1] * spacing)
             mine &= (across < STRIP_HALF_SPACINGS * spacing) & (across < np.tan(np.radians(30)) * ahead)
-            if not mine.any() or np.any(np.linalg.norm(rel, axis=1) <= near):
+            if not mine.any():
                 continue
             target = rel[mine][np.argmin(ahead[mine])]
             way = target / np.linalg.norm(target)

@@ -474,64 +474,70 @@ def _lengthened(
     crack = int(np.ceil(crack_px / step)) + 1  # samples off the row a crack spans, either rounding
     gap = int(np.ceil(gap_px / step)) + 1
     vine = int(np.ceil(2 * at_least_px / step))  # samples along a vine: a row width
+    # Per end, two rays: the end's own way, and the row's line from a row width back. Where the
+    # row was cut at a slant (a missing vine), the skeleton bends into the cut over its last row
+    # width, and its end sits in the corner of the cut: the vines beyond lie along that line. A
+    # vine there is at least as long as the row is wide (a speck beyond a gap is no vine of the
+    # row). Only a vine the end's own way missed, beyond a gap, moves the end: not the last pixel
+    # or two of a straight end.
+    poses = [
+        _end_pose(chain, at_start, back) for at_start in (True, False) for back in (0.0, 2 * at_least_px)
+    ]
+    starts, ways = np.array([p for p, _ in poses]), np.array([u for _, u in poses])
+    reach = _reach_along(mask, starts, ways, t, crack, gap, owner, own, np.array([0, vine, 0, vine]))
     ends = []
-    for at_start in (True, False):
-        end, outward = _end_pose(chain, at_start)
-        drawn = end + max(at_least_px, _reach_along(mask, end, outward, t, crack, gap, owner, own)) * outward
-        # Where the row was cut at a slant (a missing vine), the skeleton bends into the cut over
-        # its last row width, and its end sits in the corner of the cut: the vines beyond lie
-        # along the row's line from a row width back. A vine there is at least as long as the
-        # row is wide (a speck beyond a gap is no vine of the row). Only a vine the end's own
-        # way missed, beyond a gap, moves the end: not the last pixel or two of a straight end.
-        back, line = _end_pose(chain, at_start, 2 * at_least_px)
-        reach = _reach_along(mask, back, line, t, crack, gap, owner, own, vine)
-        if float((back + reach * line - drawn) @ line) > crack_px:
-            drawn = back + reach * line
-        ends.append(drawn)
+    for k in (0, 2):
+        drawn = starts[k] + max(at_least_px, reach[k]) * ways[k]
+        further = starts[k + 1] + reach[k + 1] * ways[k + 1]
+        ends.append(further if float((further - drawn) @ ways[k + 1]) > crack_px else drawn)
     return np.concatenate([[ends[0]], chain, [ends[1]]])
 
 
 def _reach_along(
     mask: np.ndarray,
-    end: np.ndarray,
-    outward: np.ndarray,
+    starts: np.ndarray,
+    ways: np.ndarray,
     t: np.ndarray,
     crack: int,
     gap: int,
     owner: np.ndarray | None,
     own: int,
-    vine: int = 0,
-) -> float:
-    """How far the drawn row goes on from ``end`` along ``outward`` (samples ``t``), from run to
-    run of row pixels across ``crack`` samples off the row, or ``gap`` where they lead to no
-    other row's pixels, onto a run at least ``vine`` samples long."""
+    vines: np.ndarray,
+) -> np.ndarray:
+    """How far the drawn row goes on from each of ``starts`` along its unit ``ways`` (samples
+    ``t``), from run to run of row pixels across ``crack`` samples off the row, or ``gap`` where
+    they lead to no other row's pixels; what lies beyond a gap counts once it is ``vines``
+    samples long."""
     h, w = mask.shape
-    xy = np.rint(end + t[:, None] * outward).astype(np.intp)
-    on = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
-    at = clipped_flat(xy[:, 0], xy[:, 1], mask.shape)
+    xy = np.rint(starts[:, None, :] + t[None, :, None] * ways[:, None, :]).astype(np.intp)
+    on = (xy[..., 0] >= 0) & (xy[..., 0] < w) & (xy[..., 1] >= 0) & (xy[..., 1] < h)
+    at = clipped_flat(xy[..., 0], xy[..., 1], mask.shape)
     row = np.logical_and(on, mask.ravel()[at])
-    foreign = np.zeros(len(t), bool)
+    foreign = np.zeros(row.shape, bool)
     if owner is not None:
         whose = owner.ravel()[at]
         foreign = on & (whose != 0) & (whose != own)
-    # On from run to run of row pixels along the ray, across cracks (the row's last vine, or
-    # a bush, drawn just apart) and gaps of a missing vine that lead to no other row; what lies
-    # beyond a gap counts once it is ``vine`` samples long.
-    ahead = np.flatnonzero(row)
-    reach, last, beyond = 0.0, -1, None  # beyond: where what lies past the last gap began
-    if len(ahead):
-        breaks = np.flatnonzero(np.diff(ahead) > 1)
-        for first, final in zip(
-            np.r_[ahead[0], ahead[breaks + 1]], np.r_[ahead[breaks], ahead[-1]], strict=True
-        ):
-            off = first - last - 1  # samples off the row before this run
+    # Runs of row pixels along each ray: where each begins and ends.
+    padded = np.pad(row, ((0, 0), (1, 1)))
+    ray, first = np.nonzero(padded[:, 1:-1] & ~padded[:, :-2])
+    final = np.nonzero(padded[:, 1:-1] & ~padded[:, 2:])[1]
+    runs: list[list[tuple[int, int]]] = [[] for _ in range(len(starts))]
+    for k, a, b in zip(ray.tolist(), first.tolist(), final.tolist(), strict=True):
+        runs[k].append((a, b))
+    reach = np.zeros(len(starts))
+    for k, along in enumerate(runs):
+        # On from run to run of row pixels along the ray, across cracks (the row's last vine, or
+        # a bush, drawn just apart) and gaps of a missing vine that lead to no other row.
+        last, beyond = -1, None  # beyond: where what lies past the last gap began
+        for a, b in along:
+            off = a - last - 1  # samples off the row before this run
             if off > crack:
-                if off > gap or foreign[first : final + 1].any():
+                if off > gap or foreign[k, a : b + 1].any():
                     break
-                beyond = first
-            last = final
-            if beyond is None or final - beyond + 1 >= vine:
-                reach = float(t[final])
+                beyond = a
+            last = b
+            if beyond is None or b - beyond + 1 >= vines[k]:
+                reach[k] = float(t[b])
     return reach
 
 
