@@ -109,6 +109,21 @@ def test_lanes_whose_rows_break_up_towards_their_ends_run_on_to_their_waypoints(
     assert np.all(np.delete(hits, [25, 26]) == 1), hits.tolist()
 
 
+def test_a_lane_is_not_drawn_on_into_the_wider_strip_beyond_a_short_row(truth, detect):
+    # img104 with 40 missing vines, the shipped model's waypoints: one marks the wide strip between
+    # two long rows beyond a short row's end, 2.6 spacings past a lane's end there. With rows
+    # looked for 0.75 of a spacing either side, the lane was drawn on into that strip (the rows a
+    # spacing and a half apart), and the plan said every check passed.
+    xy, labels = truth["img104"]
+    mask = _vines_missing(read_mask_png(DATA / "img104.png"), 40, 104)
+    labelled = labelled_lanes(xy, labels)
+    pairing = find_lanes(mask, *detect(mask))
+    matched = match_lanes(
+        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
+    )
+    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
+
+
 def test_the_headlands_follow_the_labels(truth):
     """Each lane starts at its class-0 end: the waypoints' votes turn the whole field."""
     xy, labels = truth["img104"]
