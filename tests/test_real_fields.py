@@ -124,6 +124,32 @@ def test_a_lane_is_not_drawn_on_into_the_wider_strip_beyond_a_short_row(truth, d
     assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
 
 
+def _specks(mask: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """The mask with ``count`` specks of row (discs 3 px, 0.45 m, across) on free ground at least
+    7 px (1 m) from any row pixel: a segmenter's noise, a bush, a post."""
+    rng = np.random.default_rng(seed)
+    free = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    ys, xs = np.nonzero(free > 1 / 0.15 + 1)
+    out = mask.astype(np.uint8)
+    for k in rng.choice(len(xs), count, replace=False):
+        cv2.circle(out, (int(xs[k]), int(ys[k])), 1, 1, -1)
+    return out.astype(bool)
+
+
+def test_a_lane_is_not_drawn_on_to_a_waypoint_less_than_a_spacing_past_its_end(truth, detect):
+    # img148 with 40 specks, the shipped model's waypoints: one stands 0.8 of a spacing past the
+    # first lane's end, a speck beside it. Drawn on to waypoints from a quarter of a spacing on,
+    # the lane overshot its labelled end by 10 px.
+    xy, labels = truth["img148"]
+    mask = _specks(read_mask_png(DATA / "img148.png"), 40, 148)
+    labelled = labelled_lanes(xy, labels)
+    pairing = find_lanes(mask, *detect(mask))
+    matched = match_lanes(
+        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
+    )
+    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
+
+
 def test_the_headlands_follow_the_labels(truth):
     """Each lane starts at its class-0 end: the waypoints' votes turn the whole field."""
     xy, labels = truth["img104"]
