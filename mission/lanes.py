@@ -33,7 +33,7 @@ MAX_SPACING_PX = 100.0  # rows further apart are blocks of a field, not its row 
 SPACING_PIECES = 400  # the spacing is measured from this many of the longest row pieces at most
 MARK_SPACINGS = 1.0  # a waypoint marks a lane end within this many spacings of it
 STRIP_SPACINGS = 30.0  # longest free strip between two rows from a lane's end out to a headland
-MARKS_SPACINGS = 0.25  # a waypoint this near a lane's end marks it there
+AT_END_SPACINGS = 0.25  # a waypoint this near a lane's end stands at it: the end is where the rows say
 AHEAD_SPACINGS = (1.0, 3.0)  # one this far ahead of a lane's end, in its strip, draws it on
 STRIP_HALF_SPACINGS = 0.4  # ... within this far of the lane's line: its strip, off the rows
 FLANK_SPACINGS = 0.6  # ... and on as far as rows stand within this far on both sides
@@ -417,7 +417,7 @@ def _drawn_on_to_waypoints(lanes: list[Lane], xy: np.ndarray, mask: np.ndarray, 
     if not lanes or not len(xy):
         return lanes
     gap = int(np.ceil(spacing / 2))  # samples (1 px) along a row that may miss it: a vine or two
-    near = MARKS_SPACINGS * spacing
+    near = AT_END_SPACINGS * spacing
     # Rows about half a spacing off on both sides: one lane's strip, not the wider one beyond a
     # short row's end, where two lanes' strips run together.
     flank = FLANK_SPACINGS * spacing

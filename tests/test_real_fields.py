@@ -51,6 +51,15 @@ def test_every_labelled_lane_is_found_once_and_none_invented(truth, name):
     assert pairing.completed == 0 and len(pairing.unpaired_px) == 0
 
 
+def _matched(mask: np.ndarray, xy, labels, waypoints=None) -> tuple[np.ndarray, int]:
+    """For each lane found in ``mask`` (from the labelled ends, or from ``waypoints``: xy, labels),
+    the labelled lane its two ends match (-1: none); and how many labelled lanes there are."""
+    labelled = labelled_lanes(xy, labels)
+    pairing = find_lanes(mask, *(waypoints if waypoints is not None else (xy, labels)))
+    ends = np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes])
+    return match_lanes(ends, labelled, tolerance_px(labelled)), len(labelled)
+
+
 def _vines_missing(mask: np.ndarray, count: int, seed: int) -> np.ndarray:
     """The mask with ``count`` vines gone: discs 7 px (1 m) across at random row pixels, most of
     them off the middle of the row, so the row is cut at a slant."""
@@ -68,12 +77,8 @@ def test_vines_missing_from_the_rows_open_no_lane_and_end_none_short(truth, name
     # row's last vine beyond a missing one, 22 of 27, 25 of 32 and 3 of 7 lanes were found whole.
     xy, labels = truth[name]
     mask = _vines_missing(read_mask_png(DATA / f"{name}.png"), 40, int(name[3:]))
-    labelled = labelled_lanes(xy, labels)
-    pairing = find_lanes(mask, xy, labels)
-    matched = match_lanes(
-        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
-    )
-    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
+    matched, labelled = _matched(mask, xy, labels)
+    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=labelled) == 1)
 
 
 @pytest.mark.parametrize("name", ["img13", "img44"])
@@ -84,12 +89,8 @@ def test_a_rows_last_vine_beyond_a_slanted_cut_is_where_its_lane_ends(name):
     folder = DATA.parent / "real-straight-dev"
     xy, labels = read_waypoints(folder)[name]
     mask = _vines_missing(read_mask_png(folder / f"{name}.png"), 80, int(name[3:]))
-    labelled = labelled_lanes(xy, labels)
-    pairing = find_lanes(mask, xy, labels)
-    matched = match_lanes(
-        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
-    )
-    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
+    matched, labelled = _matched(mask, xy, labels)
+    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=labelled) == 1)
 
 
 def test_lanes_whose_rows_break_up_towards_their_ends_run_on_to_their_waypoints(truth):
@@ -100,12 +101,8 @@ def test_lanes_whose_rows_break_up_towards_their_ends_run_on_to_their_waypoints(
     xy, labels = truth["img142"]
     cross = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
     mask = cv2.erode(read_mask_png(DATA / "img142.png").astype(np.uint8), cross).astype(bool)
-    labelled = labelled_lanes(xy, labels)
-    pairing = find_lanes(mask, xy, labels)
-    matched = match_lanes(
-        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
-    )
-    hits = np.bincount(matched[matched >= 0], minlength=len(labelled))
+    matched, labelled = _matched(mask, xy, labels)
+    hits = np.bincount(matched[matched >= 0], minlength=labelled)
     assert np.all(np.delete(hits, [25, 26]) == 1), hits.tolist()
 
 
@@ -116,12 +113,8 @@ def test_a_lane_is_not_drawn_on_into_the_wider_strip_beyond_a_short_row(truth, d
     # spacing and a half apart), and the plan said every check passed.
     xy, labels = truth["img104"]
     mask = _vines_missing(read_mask_png(DATA / "img104.png"), 40, 104)
-    labelled = labelled_lanes(xy, labels)
-    pairing = find_lanes(mask, *detect(mask))
-    matched = match_lanes(
-        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
-    )
-    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
+    matched, labelled = _matched(mask, xy, labels, detect(mask))
+    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=labelled) == 1)
 
 
 def _specks(mask: np.ndarray, count: int, seed: int) -> np.ndarray:
@@ -142,12 +135,8 @@ def test_a_lane_is_not_drawn_on_to_a_waypoint_less_than_a_spacing_past_its_end(t
     # the lane overshot its labelled end by 10 px.
     xy, labels = truth["img148"]
     mask = _specks(read_mask_png(DATA / "img148.png"), 40, 148)
-    labelled = labelled_lanes(xy, labels)
-    pairing = find_lanes(mask, *detect(mask))
-    matched = match_lanes(
-        np.array([[lane.start_px, lane.end_px] for lane in pairing.lanes]), labelled, tolerance_px(labelled)
-    )
-    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=len(labelled)) == 1)
+    matched, labelled = _matched(mask, xy, labels, detect(mask))
+    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=labelled) == 1)
 
 
 def test_the_headlands_follow_the_labels(truth):
