@@ -27,6 +27,7 @@ from headland.mission.lane_path import (
     rows_beside,
     simplify,
     smooth,
+    threaded,
 )
 from headland.mission.lanes import STRIP_SPACINGS, LanePairing, lane_order, lanes_to_skip
 from headland.mission.rover import RoverConfig
@@ -317,6 +318,11 @@ def plan_route(
         way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)[0]])
         way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)[0]])
         path, least = grid.simplified(traced, rover.path_tolerance_m * px, traced_near)
+        # Where the lane's rows touch but for a pixel-wide gap (no rover fits; rover_fits_lanes
+        # says so), the leg threads the gap rather than run over a row: it shows where the lane is.
+        close = traced[traced_near < half_width_px]
+        if len(close) and outline.free_width(close, between).min() < 2 * half_width_px:
+            path, least = threaded(rows, path, spacing_px / 4), None
         lanes.append(
             (
                 index,

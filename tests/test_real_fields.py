@@ -292,3 +292,16 @@ def test_rows_cut_by_the_image_border_turn_past_it_and_the_plan_says_so(tmp_path
         folder / "img40.png", tmp_path / "whole", lambda _: read_waypoints(folder)["img40"], gsd_m=0.15
     )
     assert whole.report["beyond_mask"]["m"] < 1.0
+
+
+def test_a_lane_whose_rows_touch_but_for_a_pixel_wide_gap_is_driven_through_the_gap(tmp_path):
+    """img99 (straight, 89 lanes): the rows of one lane touch along 25 px but for a gap one or two
+    pixels wide (0.15-0.3 m). No rover fits there, and the plan says so; its lane leg threads that
+    gap rather than running over the row (2 px over it before)."""
+    folder = DATA.parent / "real-straight-dev"
+    xy, labels = read_waypoints(folder)["img99"]
+    result = plan_mask(folder / "img99.png", tmp_path, lambda _: (xy, labels), gsd_m=0.15)
+    score = score_route(result.legs_in_file_px(), read_mask_png(folder / "img99.png"), xy, labels)
+    assert score.right, score
+    fits = result.route.checks["rover_fits_lanes"]
+    assert not fits.passed and "(0.00 m free)" in fits.detail

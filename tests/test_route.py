@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from headland.edge.spacing import row_width_px
 from headland.mission.clearance import RowOutline
 from headland.mission.dubins import dubins_paths
-from headland.mission.lane_path import densify, densify_at
+from headland.mission.lane_path import densify, densify_at, threaded
 from headland.mission.lane_score import OVER_ROW_PX, match_lanes, px_over_rows, tolerance_px
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
 from headland.mission.route import _inside, _room_within, _sides, _tightest_radius, plan_route
@@ -275,6 +275,19 @@ def test_a_lane_narrower_than_the_rover_is_named_with_its_free_width():
         assert f"lane {lane} ({width_m:.2f} m free)" in check.detail
     fits = plan_route(mask, find_lanes(mask, xy, labels), m_per_px, RoverConfig(width_m=6 * m_per_px))
     assert fits.checks["rover_fits_lanes"].passed
+
+
+def test_a_path_over_rows_that_touch_but_for_a_pixel_wide_gap_is_led_through_the_gap():
+    # Two rows run together from x = 10 to 30, leaving only a diagonal chain of free pixels.
+    ys, xs = np.mgrid[:40, :40]
+    rows = (xs >= 10) & (xs <= 30) & (ys != xs)
+    path = np.array([[2.0, 3.0], [37.0, 38.0]])  # a pixel off the chain: over the rows all along it
+    assert px_over_rows(rows, path) > 20
+    led = threaded(rows, path, corridor_px=3.0)
+    assert px_over_rows(rows, led) == 0.0
+    assert np.array_equal(led[[0, -1]], path)  # where it meets the legs before and after
+    rows[20, 20] = True  # the gap closed: no way through the rows, the path stays as it was
+    assert np.array_equal(threaded(rows, path, corridor_px=3.0), path)
 
 
 def test_the_free_width_between_two_rows_is_their_edges_gap_and_none_past_their_ends():
