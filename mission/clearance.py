@@ -134,28 +134,34 @@ class RowOutline:
         # The point the drawing puts nearest is within RASTER_ERROR_PX of that: so is the least.
         return float(self.clearance(points[look], within_px=coarse.min() + RASTER_ERROR_PX).min())
 
-    def centred(self, path_px: np.ndarray, rows: tuple[int, int], max_shift_px: float) -> np.ndarray:
+    def centred(
+        self, path_px: np.ndarray, rows: tuple[int, int], max_shift_px: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``path_px`` moved across, point by point, to the middle of the free strip between
         ``rows``: rows of different widths, or a canopy fuller on one side, leave the middle
         between the two centrelines off the middle of the strip. Points that do not lie between
-        the two rows (past a row end) stay."""
+        the two rows (past a row end) stay. And the strip's width across each point of ``path_px``
+        as given (the same wherever across the strip the point lies), from the same looks."""
         path = np.asarray(path_px, float).copy()
         moving = np.arange(len(path))
+        width = None
         for _ in range(3):  # each pass only for the points the last one still moved
-            da, db, toward_a, between = self._across(path[moving], rows)
+            da, db, toward_a, between, gap = self._across(path[moving], rows)
+            if width is None:
+                width = gap
             shift = np.clip((da - db) / 2, -max_shift_px, max_shift_px)
             ok = between & np.isfinite(shift) & (da > 0) & (db > 0)  # where the rows touch, no middle
             path[moving[ok]] += shift[ok, None] * toward_a[ok]
             moving = moving[ok & (np.abs(shift) > CENTRED_PX)]
             if not len(moving):
                 break
-        return path
+        return path, width
 
     def free_width(self, points_px: np.ndarray, rows: tuple[int, int]) -> np.ndarray:
         """Width (px) of the free strip between ``rows`` across each point; inf where the point
         does not lie between them (past a row end, out in the headland)."""
-        da, db, _, between = self._across(np.asarray(points_px, float).reshape(-1, 2), rows)
-        return np.where(between, da + db, np.inf)
+        _, _, _, between, gap = self._across(np.asarray(points_px, float).reshape(-1, 2), rows)
+        return np.where(between, gap, np.inf)
 
     def gap_width(self, points_px: np.ndarray, up_to_px: float) -> np.ndarray:
         """Width (px) of the free gap across each point between whichever two rows lie on
@@ -180,11 +186,16 @@ class RowOutline:
         return width
 
     def _across(self, points: np.ndarray, rows: tuple[int, int]):
-        """Distances to the two rows' edges, the way to the first, and whether the point lies
-        between them (the two nearest edge points on opposite sides of it)."""
+        """Distances to the two rows' edges, the way to the first, whether the point lies between
+        them (the two nearest edge points on opposite sides of it), and the gap between the two
+        edges across the point."""
         (da, at_a), (db, at_b) = self._nearest_edge(points, rows[0]), self._nearest_edge(points, rows[1])
         toward_a, toward_b = _unit(at_a - points), _unit(at_b - points)
-        return da, db, toward_a, np.sum(toward_a * toward_b, 1) < -0.7
+        facing = np.sum(toward_a * toward_b, 1)
+        # Inside a row both distances read negative (the drawing does not tell whose row). Inside
+        # one of the two, both edges lie on one side: the gap is their difference, not their sum.
+        gap = np.where((da < 0) & (db < 0) & (facing > 0), np.abs(da - db), da + db)
+        return da, db, toward_a, facing < -0.7, gap
 
     def kept_off(
         self, path_px: np.ndarray, distance_px: float, below_px: float = 0.0

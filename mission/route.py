@@ -294,9 +294,13 @@ def plan_route(
 
     # Per lane, in driving order: the lane path and where the rover leaves / rejoins the headland.
     lanes = []
+    lane_free_px = {}  # the narrowest free width between each lane's rows, down the lane
     for index, trace in zip(order, traces, strict=True):
         between = pairing.lanes[index].rows
-        traced = outline.centred(densify(smooth(trace, spacing_px), CHECK_STEP_PX), between, spacing_px / 4)
+        traced, free = outline.centred(
+            densify(smooth(trace, spacing_px), CHECK_STEP_PX), between, spacing_px / 4
+        )
+        lane_free_px[index] = float(free.min())
         # Near a row end the middle is not defined (the cap is all round): off the cap instead.
         traced, traced_near = outline.kept_off(
             traced, half_width_px, grid.near_px(rover.path_tolerance_m * px)
@@ -309,10 +313,10 @@ def plan_route(
         # Where the way out still runs between the lane's two rows, it keeps to the middle too
         # (from the lane's end on: that is where the lane leg ends, exactly).
         way_in = np.concatenate(
-            [way_in[:1], outline.centred(way_in[1:-1], between, spacing_px / 4), way_in[-1:]]
+            [way_in[:1], outline.centred(way_in[1:-1], between, spacing_px / 4)[0], way_in[-1:]]
         )
         way_out = np.concatenate(
-            [way_out[:1], outline.centred(way_out[1:-1], between, spacing_px / 4), way_out[-1:]]
+            [way_out[:1], outline.centred(way_out[1:-1], between, spacing_px / 4)[0], way_out[-1:]]
         )
         # Past the rows' ends, off a row end's round cap by the rover's half width.
         way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)[0]])
@@ -320,9 +324,10 @@ def plan_route(
         path, least = grid.simplified(traced, rover.path_tolerance_m * px, traced_near)
         # Where the lane's rows touch but for a pixel-wide gap (no rover fits; rover_fits_lanes
         # says so), the leg threads the gap rather than run over a row: it shows where the lane is.
-        close = traced[traced_near < half_width_px]
-        if len(close) and outline.free_width(close, between).min() < 2 * half_width_px:
-            path, least = threaded(rows, path, spacing_px / 4), None
+        if lane_free_px[index] < 2 * half_width_px:
+            led = threaded(rows, path, spacing_px / 4)
+            if led is not path:  # it ran over a row: how close it comes is looked at again
+                path, least = led, None
         lanes.append(
             (
                 index,
@@ -363,7 +368,7 @@ def plan_route(
         legs.append(exit_leg)
 
     route = Route(legs, order, jump, fence, m_per_px)
-    route.checks = _checks(route, pairing, grid, radius_px, turn_failures)
+    route.checks = _checks(route, pairing, grid, lane_free_px, radius_px, turn_failures)
     return route
 
 
@@ -440,7 +445,9 @@ def _room_within(sides, point: np.ndarray, heading: np.ndarray) -> float:
     return float(np.min(now[leaving] / -rate[leaving])) if leaving.any() else math.inf
 
 
-def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, turn_failures) -> dict:
+def _checks(
+    route: Route, pairing: LanePairing, grid: _Field, lane_free_px: dict, radius_px: float, turn_failures
+) -> dict:
     driven = [leg.lane for leg in route.legs if leg.kind == "lane"]
     n = len(pairing.lanes)
     covered = sorted(driven) == list(range(n))
@@ -463,13 +470,10 @@ def _checks(route: Route, pairing: LanePairing, grid: _Field, radius_px: float, 
         if leg.kind in ("entry", "exit"):
             ways.setdefault(leg.lane, []).append(densify(leg.points_px, CHECK_STEP_PX))
     for lane in pairing.lanes:
-        # Between the two rows' edges, measured from points down the lane and along the ways in
-        # and out as far as they still run between its rows (the mouth, between the row ends):
-        # d(a) + d(b) is the gap wherever the point lies across it.
-        middle = densify(lane.path_px, CHECK_STEP_PX)
-        free = grid.outline.clearance(middle, row=lane.rows[0]) + grid.outline.clearance(
-            middle, row=lane.rows[1]
-        )
+        # Between the two rows' edges, measured from points down the lane (as the lane path was
+        # centred) and along the ways in and out as far as they still run between its rows (the
+        # mouth, between the row ends).
+        free = np.array([lane_free_px[lane.index]])
         for way in ways.get(lane.index, []):
             # Past the lane's rows, a way out may still pass between other rows.
             gap = grid.outline.gap_width(way, 2 * grid.half_width_px)

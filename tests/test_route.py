@@ -299,6 +299,13 @@ def test_the_free_width_between_two_rows_is_their_edges_gap_and_none_past_their_
     beyond = lane.end_px + 20 * (lane.end_px - lane.start_px) / np.linalg.norm(lane.end_px - lane.start_px)
     free = outline.free_width(np.array([middle, beyond]), lane.rows)
     assert abs(free[0] - 10.0) <= 0.5 and np.isinf(free[1])
+    # A point a pixel inside one of the rows (a path that scrapes its canopy) reads the same gap.
+    across = outline.clearance(middle[None], row=lane.rows[0])[0]
+    toward = outline._nearest_edge(middle[None], lane.rows[0])[1][0] - middle
+    inside = middle + (across + 1.0) * toward / np.linalg.norm(toward)
+    assert outline.clearance(inside[None])[0] < 0
+    _, width = outline.centred(np.array([middle, inside]), lane.rows, pairing.spacing_px / 4)
+    assert abs(width[1] - width[0]) <= 0.1, width
 
 
 def test_a_waypoint_in_the_open_headland_is_a_stray_one_at_a_lane_mouth_is_a_missed_lane():
@@ -358,8 +365,9 @@ def test_row_pixels_no_row_accounts_for_are_seen_by_the_checks_and_kept_off():
 
 @pytest.mark.parametrize("index", [0, 1])
 def test_what_the_planner_measures_once_and_reuses_is_what_looking_again_gives(index):
-    """A lane path's clearance comes from keeping it off the rows, and a lane leg's least clearance
-    from simplifying it; the simplifying and the checks reuse them instead of looking again. A
+    """A lane's free width comes from centring its path, a lane path's clearance from keeping it off
+    the rows, and a lane leg's least clearance from simplifying it; the simplifying and the checks
+    reuse them instead of looking again. A
     rover nearly as wide as the narrowest lane, so that lane paths come near their rows."""
     field = generate_field(77, index, "curved")
     m_per_px = ROW_SPACING_M / field.spacing
@@ -370,7 +378,11 @@ def test_what_the_planner_measures_once_and_reuses_is_what_looking_again_gives(i
     pad_px = int(rover.fence_margin_m / m_per_px) + 4
     outline = RowOutline(pairing.rows, field.mask, pairing.row_width_px, pairing.spacing_px, pad_px=pad_px)
     for lane in pairing.lanes:
-        path = outline.centred(densify(lane.path_px, 1.0), lane.rows, pairing.spacing_px / 4)
+        middle = densify(lane.path_px, 1.0)
+        path, width = outline.centred(middle, lane.rows, pairing.spacing_px / 4)
+        clear = [outline.clearance(middle, row=row) for row in lane.rows]
+        off_rows = (clear[0] > 0) & (clear[1] > 0)
+        assert np.array_equal(width[off_rows], clear[0][off_rows] + clear[1][off_rows])
         kept, clear = outline.kept_off(path, half_px, below_px)
         assert np.array_equal(clear, outline.clearance_below(kept, below_px))
         dense, at = densify_at(kept, 0.5)
