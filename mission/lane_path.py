@@ -9,6 +9,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 THREAD_STEP_PX = 0.25  # samples of a path looked at for row pixels: a quarter pixel misses no corner
+ROW_COST = 1000.0  # a step over a row pixel costs as much as this many over free ground
 
 
 def polyline_length(points: np.ndarray) -> float:
@@ -102,26 +103,31 @@ def rows_beside(rows: np.ndarray, origin: np.ndarray, directions: np.ndarray, re
 
 
 def threaded(rows: np.ndarray, points: np.ndarray, corridor_px: float) -> np.ndarray:
-    """The polyline, each stretch of it over row pixels led instead through the free pixels beside
-    it (within ``corridor_px``), pixel centre to pixel centre, where free pixels go through there:
-    where two rows touch but for a pixel-wide gap, the way between them rather than over a row."""
+    """The polyline, each stretch of it over row pixels led instead, pixel centre to pixel centre,
+    the way beside it (within ``corridor_px``) that runs over the fewest row pixels, where that is
+    fewer: where two rows touch but for a pixel-wide gap, the way between them; where they touch,
+    across where they touch least."""
     points = np.asarray(points, float)
     dense, own = densify_at(points, THREAD_STEP_PX)
-    x, y = np.rint(dense).astype(np.intp).T
-    on_row = rows.ravel()[clipped_flat(x, y, rows.shape)]
+    on_row = _on_rows(rows, dense)
     on_row[[0, -1]] = False  # the ends are where the leg meets the next: they stay
     if not on_row.any():
         return points
     out, done = [], 0
     for first, last in _stretches(on_row, gap=int(2 * corridor_px / THREAD_STEP_PX)):
         a, b = first - 1, last + 1  # free samples either side
-        way = _free_way(rows, dense[a : b + 1], corridor_px)
-        if way is None:
+        way = _least_row_way(rows, dense[a : b + 1], corridor_px)
+        if np.count_nonzero(_on_rows(rows, densify(way, THREAD_STEP_PX))) >= np.count_nonzero(on_row[a:b]):
             continue
         out += [points[(own >= done) & (own < a)], dense[a : a + 1], way, dense[b : b + 1]]
         done = b + 1
     out.append(points[own >= done])
     return np.concatenate(out)
+
+
+def _on_rows(rows: np.ndarray, points: np.ndarray) -> np.ndarray:
+    x, y = np.rint(points).astype(np.intp).T
+    return rows.ravel()[clipped_flat(x, y, rows.shape)]
 
 
 def _stretches(on: np.ndarray, gap: int) -> list[tuple[int, int]]:
@@ -131,39 +137,36 @@ def _stretches(on: np.ndarray, gap: int) -> list[tuple[int, int]]:
     return list(zip(idx[np.r_[0, breaks + 1]], idx[np.r_[breaks, len(idx) - 1]], strict=True))
 
 
-def _free_way(rows: np.ndarray, stretch: np.ndarray, corridor_px: float) -> np.ndarray | None:
-    """Centres of the shortest 8-connected chain of free pixels within ``corridor_px`` of the
-    polyline ``stretch``, from the pixel under its first point to the one under its last; None
-    where there is none (the rows close the way)."""
+def _least_row_way(rows: np.ndarray, stretch: np.ndarray, corridor_px: float) -> np.ndarray:
+    """Centres of the 8-connected chain of pixels within ``corridor_px`` of the polyline
+    ``stretch``, from the pixel under its first point to the one under its last, that runs over
+    the fewest row pixels, and of those the shortest."""
     h, w = rows.shape
     reach = int(np.ceil(corridor_px)) + 1
     lo = np.maximum(np.floor(stretch.min(axis=0)).astype(int) - reach, 0)
     hi = np.minimum(np.ceil(stretch.max(axis=0)).astype(int) + reach + 1, [w, h])
     near = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
     cv2.polylines(near, [np.rint(stretch - lo).astype(np.int32)], False, 1, int(2 * corridor_px) | 1)
-    free = near.astype(bool) & ~rows[lo[1] : hi[1], lo[0] : hi[0]]
     start, goal = (np.rint(stretch[[0, -1]]).astype(int) - lo)[:, ::-1]
-    if not (free[tuple(start)] and free[tuple(goal)]):
-        return None
-    index = np.full(free.shape, -1)
-    ys, xs = np.nonzero(free)
+    near[tuple(start)] = near[tuple(goal)] = 1
+    index = np.full(near.shape, -1)
+    ys, xs = np.nonzero(near)
     index[ys, xs] = np.arange(len(xs))
+    cost_per_px = 1.0 + ROW_COST * rows[lo[1] : hi[1], lo[0] : hi[0]][ys, xs]
     src, dst, cost = [], [], []
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
         ny, nx = ys + dy, xs + dx
-        ok = (ny < free.shape[0]) & (nx >= 0) & (nx < free.shape[1])
+        ok = (ny < near.shape[0]) & (nx >= 0) & (nx < near.shape[1])
         j = np.full(len(xs), -1)
         j[ok] = index[ny[ok], nx[ok]]
         i = np.flatnonzero(j >= 0)
         src.append(i)
         dst.append(j[i])
-        cost.append(np.full(len(i), np.hypot(dx, dy)))
+        cost.append(np.hypot(dx, dy) * (cost_per_px[i] + cost_per_px[j[i]]) / 2)
     n = len(xs)
     graph = coo_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))), shape=(n, n))
     a, b = index[tuple(start)], index[tuple(goal)]
     _, previous = dijkstra(graph.tocsr(), directed=False, indices=a, return_predecessors=True)
-    if a != b and previous[b] < 0:
-        return None
     chain = [b]
     while chain[-1] != a:
         chain.append(previous[chain[-1]])

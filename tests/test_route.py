@@ -277,7 +277,7 @@ def test_a_lane_narrower_than_the_rover_is_named_with_its_free_width():
     assert fits.checks["rover_fits_lanes"].passed
 
 
-def test_a_path_over_rows_that_touch_but_for_a_pixel_wide_gap_is_led_through_the_gap():
+def test_a_path_over_rows_that_touch_is_led_where_it_crosses_the_fewest_row_pixels():
     # Two rows run together from x = 10 to 30, leaving only a diagonal chain of free pixels.
     ys, xs = np.mgrid[:40, :40]
     rows = (xs >= 10) & (xs <= 30) & (ys != xs)
@@ -286,8 +286,11 @@ def test_a_path_over_rows_that_touch_but_for_a_pixel_wide_gap_is_led_through_the
     led = threaded(rows, path, corridor_px=3.0)
     assert px_over_rows(rows, led) == 0.0
     assert np.array_equal(led[[0, -1]], path)  # where it meets the legs before and after
-    rows[20, 20] = True  # the gap closed: no way through the rows, the path stays as it was
-    assert np.array_equal(threaded(rows, path, corridor_px=3.0), path)
+    rows[20, 20] = True  # the gap closed by one pixel: the way crosses that pixel alone (diagonally)
+    assert 0.0 < px_over_rows(rows, threaded(rows, path, corridor_px=3.0)) <= 2.0
+    rows[18:23, 18:23] = True  # closed along 5 px of the chain: across those alone, diagonally
+    assert 5.0 <= px_over_rows(rows, threaded(rows, path, corridor_px=3.0)) <= 5 * math.sqrt(2) + 1.0
+    assert np.array_equal(threaded(rows, led, corridor_px=3.0), led)  # over no row: as it was
 
 
 def test_the_free_width_between_two_rows_is_their_edges_gap_and_none_past_their_ends():
