@@ -42,6 +42,7 @@ class RowOutline:
         self._pad = pad_px
         canvas = np.ones((h + 2 * pad_px, w + 2 * pad_px), np.uint8)
         bordered = np.pad(mask, 1)  # rays that leave the image read its off-row border
+        self._bordered, self._window_px = bordered, window_px
         edges, owner = [], []
         for k, row in enumerate(rows):
             # The centreline was drawn on to the row's ends; the rounded ends of the outline
@@ -195,7 +196,26 @@ class RowOutline:
         # Inside a row both distances read negative (the drawing does not tell whose row). Inside
         # one of the two, both edges lie on one side: the gap is their difference, not their sum.
         gap = np.where((da < 0) & (db < 0) & (facing > 0), np.abs(da - db), da + db)
+        # Where the two outlines overlap over free ground (canopies that nearly meet, each outline
+        # reaching on into the other row), the gap is the run of free pixels across.
+        overlap = np.flatnonzero(gap <= 0)
+        if len(overlap):
+            run = self._free_run(points[overlap], toward_a[overlap])
+            gap[overlap] = np.where(run > 0, run, gap[overlap])
         return da, db, toward_a, facing < -0.7, gap
+
+    def _free_run(self, points: np.ndarray, across: np.ndarray) -> np.ndarray:
+        """Length (px, pixel edge to pixel edge) of the run of free pixels through each point
+        along its ``across`` direction, up to a row spacing each way; 0 on a row pixel."""
+        t = np.arange(0.0, self._window_px + RAY_STEP_PX, RAY_STEP_PX)
+        run = np.zeros(len(points))
+        for sign in (1.0, -1.0):
+            x = np.rint(points[:, 0, None] + sign * t * across[:, 0, None]).astype(np.intp) + 1
+            y = np.rint(points[:, 1, None] + sign * t * across[:, 1, None]).astype(np.intp) + 1
+            row = self._bordered.ravel()[clipped_flat(x, y, self._bordered.shape)]
+            first = np.where(row.any(axis=1), np.argmax(row, axis=1), len(t) - 1)
+            run = np.where(first == 0, -np.inf, run + t[first] - RAY_STEP_PX / 2)
+        return np.maximum(run, 0.0)
 
     def kept_off(
         self, path_px: np.ndarray, distance_px: float, below_px: float = 0.0

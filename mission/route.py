@@ -322,8 +322,9 @@ def plan_route(
         way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)[0]])
         way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)[0]])
         path, least = grid.simplified(traced, rover.path_tolerance_m * px, traced_near)
-        # Where the lane's rows touch but for a pixel-wide gap (no rover fits; rover_fits_lanes
-        # says so), the leg threads the gap rather than run over a row: it shows where the lane is.
+        # Where the lane's rows touch (no rover fits; rover_fits_lanes says so), the leg is led
+        # where it crosses the fewest row pixels, through the gap they leave where there is one:
+        # it shows where the lane is rather than run over a row.
         if lane_free_px[index] < 2 * half_width_px:
             led = threaded(rows, path, spacing_px / 4)
             if led is not path:  # it ran over a row: how close it comes is looked at again

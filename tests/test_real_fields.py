@@ -305,3 +305,25 @@ def test_a_lane_whose_rows_touch_but_for_a_pixel_wide_gap_is_driven_through_the_
     assert score.right, score
     fits = result.route.checks["rover_fits_lanes"]
     assert not fits.passed and "(0.00 m free)" in fits.detail
+
+
+def test_where_two_rows_outlines_overlap_over_free_ground_the_lane_is_named_with_that_grounds_width(
+    tmp_path,
+):
+    """img99's rows stand 0.4-0.6 m apart and their canopies nearly meet: the smoothed outlines of
+    two neighbouring rows overlap in places over ground the mask shows free. Each lane is named
+    narrower than the rover with the width of the free ground between its rows (12 lanes read
+    0.00 m free before, where the pixels show 0.15-0.45 m)."""
+    folder = DATA.parent / "real-straight-dev"
+    xy, labels = read_waypoints(folder)["img99"]
+    rows = read_mask_png(folder / "img99.png")
+    result = plan_mask(folder / "img99.png", tmp_path, lambda _: (xy, labels), gsd_m=0.15)
+    named = [int(k) for k in re.findall(r"lane (\d+)", result.route.checks["rover_fits_lanes"].detail)]
+    assert len(named) == len(result.route.lane_width_m)  # every lane of this field is too narrow
+    reach = result.report["row_spacing"]["px"]
+    for lane in named:
+        legs = [leg.points_px for leg in result.route.legs if leg.lane == lane]
+        pixels_m = min(pixel_width_px(rows, densify(p, 1.0), reach) for p in legs) * 0.15
+        reported_m = result.route.lane_width_m[lane]
+        assert reported_m > 0.0 or pixels_m <= 0.15, (lane, reported_m, pixels_m)
+        assert abs(reported_m - pixels_m) <= 0.4, (lane, reported_m, pixels_m)
