@@ -469,6 +469,9 @@ def _lengthened(
     ``own``: this chain's): the last vine of a row beyond a missing one."""
     if len(chain) < 2:
         return chain
+    if at_most_px <= at_least_px:  # nothing to look for beyond the least it is drawn on by
+        (a, out_a), (b, out_b) = _end_pose(chain, True), _end_pose(chain, False)
+        return np.concatenate([[a + at_least_px * out_a], chain, [b + at_least_px * out_b]])
     step = 0.5
     t = np.arange(step, at_most_px, step)
     crack = int(np.ceil(crack_px / step)) + 1  # samples off the row a crack spans, either rounding
