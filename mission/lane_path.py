@@ -8,7 +8,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-THREAD_STEP_PX = 0.25  # samples of a path looked at for row pixels: a quarter pixel misses no corner
+THREAD_STEP_PX = 0.25  # a path is looked at for row pixels every quarter pixel, as lane_score does
 ROW_COST = 1000.0  # a step over a row pixel costs as much as this many over free ground
 
 

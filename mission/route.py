@@ -294,7 +294,7 @@ def plan_route(
 
     # Per lane, in driving order: the lane path and where the rover leaves / rejoins the headland.
     lanes = []
-    lane_free_px = {}  # the narrowest free width between each lane's rows, down the lane
+    lane_free_px: dict[int, float] = {}  # the narrowest free width between each lane's rows, down the lane
     for index, trace in zip(order, traces, strict=True):
         between = pairing.lanes[index].rows
         traced, free = outline.centred(
@@ -447,7 +447,12 @@ def _room_within(sides, point: np.ndarray, heading: np.ndarray) -> float:
 
 
 def _checks(
-    route: Route, pairing: LanePairing, grid: _Field, lane_free_px: dict, radius_px: float, turn_failures
+    route: Route,
+    pairing: LanePairing,
+    grid: _Field,
+    lane_free_px: dict[int, float],
+    radius_px: float,
+    turn_failures,
 ) -> dict:
     driven = [leg.lane for leg in route.legs if leg.kind == "lane"]
     n = len(pairing.lanes)
