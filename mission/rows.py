@@ -365,7 +365,18 @@ def _bridge(
     # the next one, so that the gaps of a notch's point, which shrink row by row, bridge in turn.
     rows = mask.astype(np.uint8)
     width = max(int(round(width_px)), 1)
+    # A long gap runs along its row: one across another row joins a scrap to the wrong row.
     pending = list(np.flatnonzero(along & ~short))
+    if pending:
+        centrelines = np.zeros(mask.shape, np.int32)
+        for k, chain in enumerate(pieces):
+            if polyline_length(chain) >= spacing_px:
+                cv2.polylines(centrelines, [np.rint(chain).astype(np.int32).reshape(-1, 1, 2)], False, k + 1)
+        pending = [
+            k
+            for k in pending
+            if not _crosses_a_row(xy[a[k]], xy[b[k]], centrelines, (piece[a[k]], piece[b[k]]))
+        ]
     while pending:
         bridged = [k for k in pending if _flanked(rows, xy[a[k]], xy[b[k]], spacing_px)]
         if not bridged:
@@ -435,6 +446,19 @@ def _continues(out_a: np.ndarray, out_b: np.ndarray, gap: np.ndarray) -> np.ndar
 def _across(direction: np.ndarray, v: np.ndarray) -> np.ndarray:
     """How far each ``v`` reaches to the left of its ``direction`` (both (N, 2))."""
     return direction[:, 0] * v[:, 1] - direction[:, 1] * v[:, 0]
+
+
+def _crosses_a_row(p: np.ndarray, q: np.ndarray, centrelines: np.ndarray, ends_of: tuple[int, int]) -> bool:
+    """Whether the straight gap from ``p`` to ``q`` passes within a pixel of the centreline of a row
+    other than the two it joins (``centrelines``: 1 + each row's piece index, drawn; ``ends_of``:
+    the two pieces' indices)."""
+    length = float(np.linalg.norm(q - p))
+    at = p + np.arange(0.0, length, 0.5)[:, None] * (q - p) / max(length, 1e-9)
+    x, y = np.floor(at).astype(np.intp).T
+    h, w = centrelines.shape
+    x, y = np.clip(x, 0, w - 2), np.clip(y, 0, h - 2)
+    seen = np.concatenate([centrelines[y + dy, x + dx] for dy in (0, 1) for dx in (0, 1)])
+    return bool(np.any((seen != 0) & (seen != ends_of[0] + 1) & (seen != ends_of[1] + 1)))
 
 
 def _flanked(mask: np.ndarray, a: np.ndarray, b: np.ndarray, spacing_px: float) -> bool:

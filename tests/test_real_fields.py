@@ -93,6 +93,17 @@ def test_a_rows_last_vine_beyond_a_slanted_cut_is_where_its_lane_ends(name):
     assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=labelled) == 1)
 
 
+def test_a_scrap_of_row_that_points_at_a_row_end_across_other_rows_is_not_joined_to_it():
+    # img59 with 40 vines missing: a scrap of a few pixels, left of a row end, happens to point at
+    # the end of a row two rows over, 125 px away and off that row's line by 62 px. The two were
+    # joined (across two rows), and three labelled lanes were not found.
+    folder = DATA.parent / "real-straight-dev"
+    xy, labels = read_waypoints(folder)["img59"]
+    mask = _vines_missing(read_mask_png(folder / "img59.png"), 40, 59)
+    matched, labelled = _matched(mask, xy, labels)
+    assert np.all(matched >= 0) and np.all(np.bincount(matched, minlength=labelled) == 1)
+
+
 def test_lanes_whose_rows_break_up_towards_their_ends_run_on_to_their_waypoints(truth):
     # img142 with every row thinned by a pixel a side (a segmenter that draws canopies thinner):
     # towards the top headland the rows are dotted lines, the rows found end 2-4 m short, and
