@@ -322,23 +322,17 @@ def plan_route(
         way_in = np.concatenate([way_in[:1], outline.kept_off(way_in[1:], half_width_px)[0]])
         way_out = np.concatenate([way_out[:1], outline.kept_off(way_out[1:], half_width_px)[0]])
         path, least = grid.simplified(traced, rover.path_tolerance_m * px, traced_near)
-        # Where the lane's rows touch (no rover fits; rover_fits_lanes says so), the leg is led
-        # where it crosses the fewest row pixels, through the gap they leave where there is one:
-        # it shows where the lane is rather than run over a row.
+        way_in = grid.simplified(way_in[::-1], rover.path_tolerance_m * px)[0]
+        way_out = grid.simplified(way_out, rover.path_tolerance_m * px)[0]
+        # Where the lane's rows touch (no rover fits; rover_fits_lanes says so), the lane leg and
+        # the ways in and out are led where they cross the fewest row pixels, through the gap the
+        # rows leave where there is one: they show where the lane is rather than run over a row.
         if lane_free_px[index] < 2 * half_width_px:
             led = threaded(rows, path, spacing_px / 4)
             if led is not path:  # it ran over a row: how close it comes is looked at again
                 path, least = led, None
-        lanes.append(
-            (
-                index,
-                Leg("lane", path, index, least),
-                -heading_in,
-                heading_out,
-                grid.simplified(way_in[::-1], rover.path_tolerance_m * px)[0],
-                grid.simplified(way_out, rover.path_tolerance_m * px)[0],
-            )
-        )
+            way_in, way_out = (threaded(rows, way, spacing_px / 4) for way in (way_in, way_out))
+        lanes.append((index, Leg("lane", path, index, least), -heading_in, heading_out, way_in, way_out))
 
     legs: list[Leg] = []
     turn_failures = []

@@ -338,3 +338,15 @@ def test_where_two_rows_outlines_overlap_over_free_ground_the_lane_is_named_with
         reported_m = result.route.lane_width_m[lane]
         assert reported_m > 0.0 or pixels_m <= 0.15, (lane, reported_m, pixels_m)
         assert abs(reported_m - pixels_m) <= 0.4, (lane, reported_m, pixels_m)
+
+
+def test_the_ways_in_and_out_of_a_lane_whose_rows_touch_are_threaded_through_the_gap_too(tmp_path):
+    # img114 with 80 vines missing: where lane 1 opens between its rows, they nearly touch, and
+    # the way out ran over a row where the lane leg, threaded, did not.
+    xy, labels = read_waypoints(DATA)["img114"]
+    mask = _vines_missing(read_mask_png(DATA / "img114.png"), 80, 114)
+    path = tmp_path / "img114.png"
+    cv2.imwrite(str(path), np.where(mask, 0, 255).astype(np.uint8))
+    result = plan_mask(path, tmp_path / "plan", lambda _: (xy, labels), gsd_m=0.15)
+    score = score_route(result.legs_in_file_px(), mask, xy, labels)
+    assert score.right, score
