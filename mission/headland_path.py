@@ -14,12 +14,11 @@ from functools import cached_property
 
 import cv2
 import numpy as np
-from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from headland.mission.dubins import dubins_paths
-from headland.mission.lane_path import densify, resample, smooth
+from headland.mission.lane_path import densify, pixel_graph, resample, smooth
 
 MARGIN_PX = 0.5  # the grid keeps this much more than the half width off the drawn rows
 
@@ -37,27 +36,9 @@ class HeadlandGrid:
         inside = np.zeros((h, w), np.uint8)
         cv2.fillPoly(inside, [np.rint((fence - self.origin) / self.cell).astype(np.int32)], 1)
         inside = cv2.erode(inside, np.ones((3, 3), np.uint8))  # cells cut by the fence line are out
-        self.free = (small >= half_width_px + MARGIN_PX) & inside.astype(bool)
-        self.index = np.full((h, w), -1, np.int64)
-        ys, xs = np.nonzero(self.free)
-        self.index[ys, xs] = np.arange(len(xs))
-        self.xy = np.stack([xs, ys], 1)
+        free = (small >= half_width_px + MARGIN_PX) & inside.astype(bool)
         # Near a row a step costs up to twice its length: the way keeps to the middle.
-        cost = 1.0 + half_width_px / np.maximum(small[ys, xs], half_width_px)
-        src, dst, weight = [], [], []
-        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-            ny, nx = ys + dy, xs + dx
-            ok = (ny >= 0) & (ny < h) & (nx >= 0) & (nx < w)
-            j = np.full(len(xs), -1)
-            j[ok] = self.index[ny[ok], nx[ok]]
-            i = np.flatnonzero(j >= 0)
-            src.append(i)
-            dst.append(j[i])
-            weight.append(math.hypot(dx, dy) * (cost[i] + cost[j[i]]) / 2)
-        n = len(xs)
-        self.graph = coo_matrix(
-            (np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))), shape=(n, n)
-        ).tocsr()
+        self.graph, self.xy = pixel_graph(free, 1.0 + half_width_px / np.maximum(small, half_width_px))
 
     def way(self, start_px: np.ndarray, goal_px: np.ndarray) -> np.ndarray | None:
         """The cheapest way (mask px) from the free cell nearest ``start_px`` to the one nearest

@@ -3,9 +3,11 @@ beside it."""
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 THREAD_STEP_PX = 0.25  # a path is looked at for row pixels every quarter pixel, as lane_score does
@@ -149,25 +151,36 @@ def _least_row_way(rows: np.ndarray, stretch: np.ndarray, corridor_px: float) ->
     cv2.polylines(near, [np.rint(stretch - lo).astype(np.int32)], False, 1, int(2 * corridor_px) | 1)
     start, goal = (np.rint(stretch[[0, -1]]).astype(int) - lo)[:, ::-1]
     near[tuple(start)] = near[tuple(goal)] = 1
-    index = np.full(near.shape, -1)
-    ys, xs = np.nonzero(near)
+    corridor = near.astype(bool)
+    graph, xy = pixel_graph(corridor, 1.0 + ROW_COST * rows[lo[1] : hi[1], lo[0] : hi[0]])
+    # A pixel's node: how many corridor pixels come before it in np.nonzero's (row-major) order.
+    a, b = (int(np.count_nonzero(corridor.ravel()[: y * corridor.shape[1] + x])) for y, x in (start, goal))
+    _, previous = dijkstra(graph, directed=False, indices=a, return_predecessors=True)
+    chain = [b]
+    while chain[-1] != a:
+        chain.append(previous[chain[-1]])
+    return xy[chain[::-1]].astype(float) + lo
+
+
+def pixel_graph(pixels: np.ndarray, cost_per_px: np.ndarray | float = 1.0) -> tuple[csr_matrix, np.ndarray]:
+    """The 8-connected graph of the True pixels of ``pixels``, nodes in ``np.nonzero`` order, a
+    step costing its length times the mean of its two pixels' ``cost_per_px`` (an image, or one
+    figure for all); and each node's (x, y)."""
+    ys, xs = np.nonzero(pixels)
+    h, w = pixels.shape
+    index = np.full((h, w), -1, np.int64)
     index[ys, xs] = np.arange(len(xs))
-    cost_per_px = 1.0 + ROW_COST * rows[lo[1] : hi[1], lo[0] : hi[0]][ys, xs]
-    src, dst, cost = [], [], []
+    cost = np.broadcast_to(np.asarray(cost_per_px), (h, w))[ys, xs]
+    src, dst, weight = [], [], []
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
         ny, nx = ys + dy, xs + dx
-        ok = (ny < near.shape[0]) & (nx >= 0) & (nx < near.shape[1])
+        ok = (ny < h) & (nx >= 0) & (nx < w)
         j = np.full(len(xs), -1)
         j[ok] = index[ny[ok], nx[ok]]
         i = np.flatnonzero(j >= 0)
         src.append(i)
         dst.append(j[i])
-        cost.append(np.hypot(dx, dy) * (cost_per_px[i] + cost_per_px[j[i]]) / 2)
+        weight.append(math.hypot(dx, dy) * (cost[i] + cost[j[i]]) / 2)
     n = len(xs)
-    graph = coo_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))), shape=(n, n))
-    a, b = index[tuple(start)], index[tuple(goal)]
-    _, previous = dijkstra(graph.tocsr(), directed=False, indices=a, return_predecessors=True)
-    chain = [b]
-    while chain[-1] != a:
-        chain.append(previous[chain[-1]])
-    return np.stack([xs[chain[::-1]], ys[chain[::-1]]], 1).astype(float) + lo
+    graph = coo_matrix((np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))), shape=(n, n))
+    return graph.tocsr(), np.stack([xs, ys], 1)

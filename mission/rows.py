@@ -13,11 +13,17 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import clipped_flat, polyline_length, resample, row_beside, smooth
+from headland.mission.lane_path import (
+    clipped_flat,
+    pixel_graph,
+    polyline_length,
+    resample,
+    row_beside,
+    smooth,
+)
 
 STEP_PX = 2.0  # spacing of the centreline vertices
 MIN_PIECE_PX = 4.0  # skeleton branches shorter than this are spurs of a blobby row end
@@ -241,32 +247,18 @@ def _pieces(mask: np.ndarray) -> list[np.ndarray]:
     junction = skeleton & (_crossings(_ring(padded)) >= 3)
     if junction.any():
         skeleton &= ~cv2.dilate(junction.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    ys, xs = np.nonzero(skeleton)
-    if len(xs) == 0:
+    if not skeleton.any():
         return []
-    index = np.full(skeleton.shape, -1, np.int64)
-    index[ys, xs] = np.arange(len(xs))
-    src, dst, weight = [], [], []
-    h, w = skeleton.shape
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        ny, nx = ys + dy, xs + dx
-        ok = (ny >= 0) & (ny < h) & (nx >= 0) & (nx < w)
-        j = np.full(len(xs), -1)
-        j[ok] = index[ny[ok], nx[ok]]
-        i = np.flatnonzero(j >= 0)
-        src.append(i)
-        dst.append(j[i])
-        weight.append(np.full(len(i), np.hypot(dx, dy)))
-    src, dst, weight = np.concatenate(src), np.concatenate(dst), np.concatenate(weight)
-    n = len(xs)
-    graph = coo_matrix((weight, (src, dst)), shape=(n, n)).tocsr()
+    graph, xy = pixel_graph(skeleton)
+    n = len(xy)
     count, label = connected_components(graph, directed=False)
-    degree = np.bincount(src, minlength=n) + np.bincount(dst, minlength=n)
+    # Each step is stored once, from its first pixel: a node's steps are its row's and its column's.
+    degree = np.diff(graph.indptr) + np.bincount(graph.indices, minlength=n)
     # Nodes of one branch made contiguous, so that each branch is a slice.
     order = np.argsort(label, kind="stable")
     bounds = np.searchsorted(label[order], np.arange(count + 1))
     graph = graph[order][:, order]
-    points = np.stack([xs, ys], 1).astype(float)[order]
+    points = xy.astype(float)[order]
     degree = degree[order]
     spans = [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b - a >= MIN_PIECE_PX]
     if not spans:
