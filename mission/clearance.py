@@ -190,7 +190,8 @@ class RowOutline:
         """Distances to the two rows' edges, the way to the first, whether the point lies between
         them (the two nearest edge points on opposite sides of it), and the gap between the two
         edges across the point."""
-        (da, at_a), (db, at_b) = self._nearest_edge(points, rows[0]), self._nearest_edge(points, rows[1])
+        inside = self._inside_a_row(points)  # the same for both rows' looks
+        (da, at_a), (db, at_b) = (self._nearest_edge(points, row, inside=inside) for row in rows)
         toward_a, toward_b = _unit(at_a - points), _unit(at_b - points)
         facing = np.sum(toward_a * toward_b, 1)
         # Inside a row both distances read negative (the drawing does not tell whose row). Inside
@@ -246,19 +247,20 @@ class RowOutline:
         return path, clear
 
     def _nearest_edge(
-        self, points_px: np.ndarray, row: int | None, within_px: float = np.inf
+        self, points_px: np.ndarray, row: int | None, within_px: float = np.inf, inside=None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance to the nearest edge point (of ``row`` alone when given), and that point;
         inf and NaN for a point outside every row further than ``within_px`` from any."""
-        d, i, edge = self._signed(points_px, row, within_px)
+        d, i, edge = self._signed(points_px, row, within_px, inside)
         at = np.full((len(d), 2), np.nan)
         found = i < len(edge)
         at[found] = edge[i[found]]
         return d, at
 
-    def _signed(self, points_px: np.ndarray, row: int | None, within_px: float):
+    def _signed(self, points_px: np.ndarray, row: int | None, within_px: float, inside=None):
         """``_nearest_edge``'s distances, with the index of each nearest point into the edge points
-        searched (their count where none is within ``within_px``) and those points."""
+        searched (their count where none is within ``within_px``) and those points. ``inside``:
+        ``_inside_a_row`` of the points, where the caller has it already."""
         points = np.asarray(points_px, float).reshape(-1, 2)
         if row is None:
             found = (self._tree, self.edge_px) if self._tree is not None else None
@@ -273,14 +275,18 @@ class RowOutline:
             return np.full(len(points), np.inf), np.zeros(len(points), int), np.zeros((0, 2))
         tree, edge = found
         d, i = tree.query(points, distance_upper_bound=within_px)
-        # The drawing's border is never inside a row: a point off the drawing reads it.
-        xy = np.rint(points + self._pad).astype(np.intp)
-        inside = self._inside.ravel()[clipped_flat(xy[:, 0], xy[:, 1], self._inside.shape)]
+        inside = self._inside_a_row(points) if inside is None else inside
         # Inside a row is nearer than anything outside: its depth is always looked up.
         deep = np.flatnonzero(inside & (i == len(edge)))
         if len(deep):
             d[deep], i[deep] = tree.query(points[deep])
         return np.where(inside, -d, d), i, edge
+
+    def _inside_a_row(self, points: np.ndarray) -> np.ndarray:
+        """Whether each point lies on a row, as the drawn outline has it."""
+        # The drawing's border is never inside a row: a point off the drawing reads it.
+        xy = np.rint(points + self._pad).astype(np.intp)
+        return self._inside.ravel()[clipped_flat(xy[:, 0], xy[:, 1], self._inside.shape)]
 
 
 def _edge(line, tangent, normal, left, right) -> np.ndarray:

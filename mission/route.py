@@ -242,11 +242,16 @@ def _inside(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
     nxt = np.roll(polygon, -1, axis=0)
     winding = np.sign(np.sum(polygon[:, 0] * nxt[:, 1] - nxt[:, 0] * polygon[:, 1]))
     edges = nxt - polygon
-    rel = np.asarray(points, float)[:, None, :] - polygon[None]
-    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
-    # On the fence is inside, to rounding: a turn that drives out as far as the fence allows
-    # starts on it (a micro-pixel either way).
-    return np.all(winding * cross >= -1e-6 * np.linalg.norm(edges, axis=1), axis=1)
+    slack = -1e-6 * np.linalg.norm(edges, axis=1)
+    points = np.asarray(points, float).reshape(-1, 2)
+    inside = np.ones(len(points), bool)
+    # Side by side: a whole route's points against every side at once would be a large array.
+    for corner, edge, allowed in zip(polygon, edges, slack, strict=True):
+        cross = edge[0] * (points[:, 1] - corner[1]) - edge[1] * (points[:, 0] - corner[0])
+        # On the fence is inside, to rounding: a turn that drives out as far as the fence allows
+        # starts on it (a micro-pixel either way).
+        inside &= winding * cross >= allowed
+    return inside
 
 
 def _choose_start(pairing: LanePairing, order: list[int], rover: RoverConfig, home_px, shape):
