@@ -88,6 +88,18 @@ def clipped_flat(x: np.ndarray, y: np.ndarray, shape: tuple[int, int]) -> np.nda
     return np.minimum(np.maximum(y, 0), h - 1) * w + np.minimum(np.maximum(x, 0), w - 1)
 
 
+def draw_polyline(canvas: np.ndarray, points_px: np.ndarray, value: int, thickness: int = 1, offset: int = 0):
+    """Draw the polyline through ``points_px``, rounded to pixels and moved by ``offset`` px, onto
+    ``canvas``. Only the vertices where it turns are drawn through: a run of equal steps (a skeleton
+    chain's straight stretch) gives the same pixels as one segment, and a thick pen rounds every
+    vertex it passes at its own cost."""
+    line = np.rint(points_px).astype(np.int32) + offset
+    keep = np.ones(len(line), bool)
+    step = np.diff(line, axis=0)
+    keep[1:-1] = np.any(step[1:] != step[:-1], axis=1)
+    cv2.polylines(canvas, [line[keep].reshape(-1, 1, 2)], False, value, thickness)
+
+
 def row_beside(rows: np.ndarray, origin: np.ndarray, direction: np.ndarray, reach: float) -> bool:
     """Whether a row pixel lies within ``reach`` px of ``origin`` along ``direction``."""
     return bool(rows_beside(rows, origin, np.asarray(direction, float)[None], reach)[0])

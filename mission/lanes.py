@@ -13,11 +13,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from headland.mission.lane_path import clipped_flat, end_direction, polyline_length, row_beside, rows_beside
+from headland.mission.lane_path import (
+    clipped_flat,
+    draw_polyline,
+    end_direction,
+    polyline_length,
+    row_beside,
+    rows_beside,
+)
 from headland.mission.rows import STEP_PX, Row, find_rows, row_pieces
 
 RAY_STEP_PX = 1.0  # rows are drawn 3 px thick for the rays: a step of one cannot pass over one
@@ -185,8 +191,7 @@ def _neighbours(rows: list[Row], shape, reach_px: float, every: int = SAMPLE_EVE
     h, w = shape
     ids = np.zeros((h + 2, w + 2), np.int32)  # a border of no row round the image, for rays off it
     for k, row in enumerate(rows):
-        line = np.rint(row.points_px).astype(np.int32) + 1
-        cv2.polylines(ids, [line.reshape(-1, 1, 2)], False, k + 1, 3)
+        draw_polyline(ids, row.points_px, k + 1, 3, offset=1)
     ids[[0, -1], :] = ids[:, [0, -1]] = 0  # what a row drew past the image is not seen there
     sources = list(range(len(rows)) if sources is None else sources)
     if not sources:

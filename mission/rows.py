@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from headland.mission.lane_path import (
     clipped_flat,
+    draw_polyline,
     pixel_graph,
     polyline_length,
     resample,
@@ -206,8 +207,7 @@ def find_rows(pieces: RowPieces, spacing_px: float) -> list[Row]:
         owner = np.zeros(pieces.mask.shape, np.int32)  # 1 + the chain of each row's pixels
         for k, chain in enumerate(chains):
             if polyline_length(chain) >= spacing_px:
-                line = np.rint(chain).astype(np.int32).reshape(-1, 1, 2)
-                cv2.polylines(owner, [line], False, k + 1, 2 * int(round(within)) + 1)
+                draw_polyline(owner, chain, k + 1, 2 * int(round(within)) + 1)
     half = pieces.width_px / 2
     reach = max(DRAWN_ON_SPACINGS * spacing_px, half)
     crack = max(END_CRACK_PX, pieces.width_px)
@@ -235,8 +235,7 @@ def _off_longer_rows(rows: list[Row], chains: list[np.ndarray], shape, within_px
         if kept and drawn[xy[:, 1], xy[:, 0]].all():
             continue
         kept.append(rows[k])
-        line = np.rint(rows[k].points_px).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(drawn, [line], False, 1, 2 * int(round(within_px)) + 1)
+        draw_polyline(drawn, rows[k].points_px, 1, 2 * int(round(within_px)) + 1)
     return kept
 
 
@@ -363,7 +362,7 @@ def _bridge(
         centrelines = np.zeros(mask.shape, np.int32)
         for k, chain in enumerate(pieces):
             if polyline_length(chain) >= spacing_px:
-                cv2.polylines(centrelines, [np.rint(chain).astype(np.int32).reshape(-1, 1, 2)], False, k + 1)
+                draw_polyline(centrelines, chain, k + 1)
         pending = [
             k
             for k in pending
