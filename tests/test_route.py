@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from headland.edge.spacing import row_width_px
 from headland.mission.clearance import RowOutline
 from headland.mission.dubins import dubins_paths
-from headland.mission.lane_path import densify, densify_at, threaded
+from headland.mission.lane_path import densify, densify_at, draw_polyline, threaded
 from headland.mission.lane_score import OVER_ROW_PX, match_lanes, px_over_rows, tolerance_px
 from headland.mission.lanes import _marks_a_lane_not_found, find_lanes, lane_order, lanes_to_skip
 from headland.mission.route import _inside, _room_within, _sides, _tightest_radius, plan_route
@@ -417,3 +417,30 @@ def test_the_drawn_outline_gives_the_true_distances_to_the_last_bit():
         assert distance.dtype == np.float32 and distance.max() > 20
         true = np.sqrt(np.rint(distance.astype(np.float64) ** 2)).astype(np.float32)
         assert np.array_equal(distance, true)
+
+
+@pytest.mark.parametrize("thickness", [1, 3, 9])
+def test_a_polyline_drawn_through_its_turns_only_covers_the_pixels_of_every_vertex(thickness):
+    """The rows' rasters are drawn through only the vertices where a chain turns: the pixels are
+    those of a pen through every vertex, for skeleton chains (unit steps, long straight runs) and
+    for row centrelines (steps of about 2 px, half-pixel ties in the rounding)."""
+    field = generate_field(5, 0, "curved")
+    chains = row_pieces(field.mask).chains
+    rows = find_lanes(field.mask, field.waypoints, field.labels).rows
+    lines = (
+        chains
+        + [row.points_px for row in rows]
+        + [np.array([[3.5, 2.5], [4.5, 2.5], [5.5, 2.5], [9.0, 7.0]])]
+    )
+    assert sum(len(c) for c in chains) > 2000
+    fewer = 0
+    for offset in (0, 1):
+        every, turns = (np.zeros((field.mask.shape[0] + 2, field.mask.shape[1] + 2), np.int32) for _ in "ab")
+        for k, line in enumerate(lines):
+            pixels = (np.rint(line).astype(np.int32) + offset).reshape(-1, 1, 2)
+            cv2.polylines(every, [pixels], False, k + 1, thickness)
+            draw_polyline(turns, line, k + 1, thickness, offset=offset)
+            step = np.diff(pixels.reshape(-1, 2), axis=0)
+            fewer += int(np.count_nonzero(np.all(step[1:] == step[:-1], axis=1)))
+        assert np.array_equal(every, turns)
+    assert fewer > 1000  # vertices left out: the test drew what it means to
