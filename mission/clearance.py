@@ -247,7 +247,11 @@ class RowOutline:
         return path, clear
 
     def _nearest_edge(
-        self, points_px: np.ndarray, row: int | None, within_px: float = np.inf, inside=None
+        self,
+        points_px: np.ndarray,
+        row: int | None,
+        within_px: float = np.inf,
+        inside: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance to the nearest edge point (of ``row`` alone when given), and that point;
         inf and NaN for a point outside every row further than ``within_px`` from any."""
@@ -257,7 +261,9 @@ class RowOutline:
         at[found] = edge[i[found]]
         return d, at
 
-    def _signed(self, points_px: np.ndarray, row: int | None, within_px: float, inside=None):
+    def _signed(
+        self, points_px: np.ndarray, row: int | None, within_px: float, inside: np.ndarray | None = None
+    ):
         """``_nearest_edge``'s distances, with the index of each nearest point into the edge points
         searched (their count where none is within ``within_px``) and those points. ``inside``:
         ``_inside_a_row`` of the points, where the caller has it already."""

@@ -88,7 +88,9 @@ def clipped_flat(x: np.ndarray, y: np.ndarray, shape: tuple[int, int]) -> np.nda
     return np.minimum(np.maximum(y, 0), h - 1) * w + np.minimum(np.maximum(x, 0), w - 1)
 
 
-def draw_polyline(canvas: np.ndarray, points_px: np.ndarray, value: int, thickness: int = 1, offset: int = 0):
+def draw_polyline(
+    canvas: np.ndarray, points_px: np.ndarray, value: int, thickness: int = 1, offset: int = 0
+) -> None:
     """Draw the polyline through ``points_px``, rounded to pixels and moved by ``offset`` px, onto
     ``canvas``. Only the vertices where it turns are drawn through: a run of equal steps (a skeleton
     chain's straight stretch) gives the same pixels as one segment, and a thick pen rounds every

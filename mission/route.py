@@ -245,7 +245,7 @@ def _inside(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
     slack = -1e-6 * np.linalg.norm(edges, axis=1)
     points = np.asarray(points, float).reshape(-1, 2)
     inside = np.ones(len(points), bool)
-    # Side by side: a whole route's points against every side at once would be a large array.
+    # One side at a time: a whole route's points against every side at once is a large array.
     for corner, edge, allowed in zip(polygon, edges, slack, strict=True):
         cross = edge[0] * (points[:, 1] - corner[1]) - edge[1] * (points[:, 0] - corner[0])
         # On the fence is inside, to rounding: a turn that drives out as far as the fence allows
