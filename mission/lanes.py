@@ -268,15 +268,15 @@ def _runs(neighbour: np.ndarray, blind: int) -> list[tuple[int, int, int]]:
     up to ``blind`` rays that meet no row (a lane wider than the reach there). A ray that meets
     another row ends the stretch, so a stray piece in a lane splits this row's view of it; the
     other row's view, merged with it in ``_lane_paths``, keeps the lane whole."""
-    runs: list[list[int]] = []
-    for i, j in enumerate(neighbour):
-        if j < 0:
-            continue
-        if runs and runs[-1][0] == j and i - runs[-1][2] - 1 <= blind:
-            runs[-1][2] = i
-            continue
-        runs.append([int(j), i, i])
-    return [tuple(r) for r in runs]
+    seeing = np.flatnonzero(neighbour >= 0)
+    if not len(seeing):
+        return []
+    row = neighbour[seeing]
+    # A stretch starts at its first ray, and again wherever the neighbour changes or more than
+    # ``blind`` rays in a row see none.
+    starts = np.flatnonzero(np.concatenate([[True], (row[1:] != row[:-1]) | (np.diff(seeing) - 1 > blind)]))
+    ends = np.concatenate([starts[1:], [len(seeing)]]) - 1
+    return [(int(row[a]), int(seeing[a]), int(seeing[b])) for a, b in zip(starts, ends, strict=True)]
 
 
 def _lane_paths(rows: list[Row], shape, spacing: float):
