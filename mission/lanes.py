@@ -271,12 +271,12 @@ def _runs(neighbour: np.ndarray, blind: int) -> list[tuple[int, int, int]]:
     seeing = np.flatnonzero(neighbour >= 0)
     if not len(seeing):
         return []
-    row = neighbour[seeing]
+    met = neighbour[seeing]
     # A stretch starts at its first ray, and again wherever the neighbour changes or more than
     # ``blind`` rays in a row see none.
-    starts = np.flatnonzero(np.concatenate([[True], (row[1:] != row[:-1]) | (np.diff(seeing) - 1 > blind)]))
+    starts = np.flatnonzero(np.concatenate([[True], (met[1:] != met[:-1]) | (np.diff(seeing) - 1 > blind)]))
     ends = np.concatenate([starts[1:], [len(seeing)]]) - 1
-    return [(int(row[a]), int(seeing[a]), int(seeing[b])) for a, b in zip(starts, ends, strict=True)]
+    return [(int(met[a]), int(seeing[a]), int(seeing[b])) for a, b in zip(starts, ends, strict=True)]
 
 
 def _lane_paths(rows: list[Row], shape, spacing: float):
