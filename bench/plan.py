@@ -32,7 +32,9 @@ from headland.models.fields import FieldConfig, generate_field
 
 ROOT = Path(__file__).resolve().parents[1]
 SPACING_M = 2.8
-STAGES = ("read_mask", "waypoints", "lanes", "route", "geodesy", "mission", "write")
+STAGES = ("read_mask", "rows_and_waypoints", "lanes", "route", "geodesy", "mission", "write")
+HEADS = ("read", "rows+wpts", "lanes", "route", "geodesy", "mission", "write")
+IN_PARALLEL = ("waypoints", "rows")  # the two jobs of rows_and_waypoints, each on its own
 
 
 def field_with_rows(rows: int):
@@ -45,10 +47,11 @@ def field_with_rows(rows: int):
     raise RuntimeError(f"no straight field of {rows} rows in 50 draws")
 
 
-def print_stages(name: str, timings: dict) -> None:
-    cells = " ".join(f"{timings.get(s, float('nan')) * 1000:8.1f}" for s in STAGES)
+def print_stages(name: str, timings: dict, in_parallel: dict) -> None:
+    cells = " ".join(f"{timings.get(s, float('nan')) * 1000:9.1f}" for s in STAGES)
     total = sum(timings.values()) * 1000
-    print(f"{name:28s} {cells} {total:9.1f}")
+    alongside = " ".join(f"{in_parallel.get(s, float('nan')) * 1000:9.1f}" for s in IN_PARALLEL)
+    print(f"{name:28s} {cells} {total:9.1f}   {alongside}")
 
 
 def example_child(model: Path, out: Path) -> None:
@@ -57,7 +60,7 @@ def example_child(model: Path, out: Path) -> None:
 
     detect = model_detector(WaypointModel(model, threads=1))
     result = plan_mask(ROOT / "examples" / "vineyard.tif", out, detect)
-    print(json.dumps(result.timings_s))
+    print(json.dumps([result.timings_s, result.report["in_parallel_s"]]))
 
 
 def example_runs(model: Path, runs: int, tmp: Path) -> None:
@@ -68,9 +71,13 @@ def example_runs(model: Path, runs: int, tmp: Path) -> None:
             capture_output=True, text=True, check=True,
         )  # fmt: skip
         per_run.append(json.loads(done.stdout.strip().splitlines()[-1]))
-        print_stages(f"example (model, 1 thread){' #' + str(index + 1) if runs > 1 else ''}", per_run[-1])
+        print_stages(f"example (model, 1 thread){' #' + str(index + 1) if runs > 1 else ''}", *per_run[-1])
     if runs > 1:
-        print_stages("example, median of runs", {s: statistics.median(r[s] for r in per_run) for s in STAGES})
+        print_stages(
+            "example, median of runs",
+            {s: statistics.median(stages[s] for stages, _ in per_run) for s in STAGES},
+            {s: statistics.median(jobs[s] for _, jobs in per_run) for s in IN_PARALLEL},
+        )
 
 
 def main() -> None:
@@ -84,8 +91,11 @@ def main() -> None:
         example_child(*args.example_child)
         return
 
-    print("stage times, ms")
-    print(f"{'field':28s} " + " ".join(f"{s[:8]:>8s}" for s in STAGES) + f" {'total':>9s}")
+    print("stage times, ms (one after the other; then the two jobs of rows+wpts, each on its own)")
+    print(
+        f"{'field':28s} " + " ".join(f"{s:>9s}" for s in HEADS) + f" {'total':>9s}   "
+        + " ".join(f"{s:>9s}" for s in IN_PARALLEL)
+    )  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if args.model.is_file():
@@ -98,7 +108,11 @@ def main() -> None:
             path = tmp / f"rows{rows}.tif"
             write_geotiff(path, field.mask, Georef((gsd, 0, 400000.0, 0, -gsd, 5000000.0), "EPSG:32632"))
             result = plan_mask(path, tmp / f"rows{rows}", surveyed(field.waypoints, field.labels))
-            print_stages(f"{rows} rows ({field.mask.shape[0]} px, truth)", result.timings_s)
+            print_stages(
+                f"{rows} rows ({field.mask.shape[0]} px, truth)",
+                result.timings_s,
+                result.report["in_parallel_s"],
+            )
 
         print("\nturn overhead: route length / sum of lane lengths - 1")
         print(

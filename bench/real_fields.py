@@ -11,9 +11,10 @@ ends, no invented lane leg, no leg 1.5 px or more over row pixels. Per set and s
 fields right, labelled lanes driven, invented lane legs, legs over a row, plans that said every
 check passed but are wrong, right plans that reported a failed check other than a lane narrower
 than the rover, plans with such a lane (``rover_fits_lanes`` names it and its free width), and
-the route stage time (lanes + route, one thread). ``--out`` keeps each plan's folder
-(preview.png, report.json). ``--rotate`` and ``--scale`` plan every mask turned and resized,
-its labels moved with it (fields the planner was not tuned on, whose truth is known); ``--grow``
+the geometry's time (the rows, found beside the network, the lanes and the route). ``--out``
+keeps each plan's folder (preview.png, report.json). ``--rotate`` and ``--scale`` plan every mask
+turned and resized, its labels moved with it (fields the planner was not tuned on, whose truth is
+known); ``--grow``
 plans every mask with its rows grown (or, negative, shrunk) by that many pixels a side, as a
 segmenter that draws canopies fuller or thinner would give it; ``--missing-vines N`` cuts N vines
 out of every mask's rows (discs 1 m across at random row pixels, the same ones every run), as a
@@ -151,7 +152,9 @@ def run_set(
         # A lane narrower than the rover is the truth about the field, named in rover_fits_lanes.
         figures["too_narrow"] += "rover_fits_lanes" in failed
         figures["right_said_failed"] += score.right and bool(set(failed) - {"rover_fits_lanes"})
-        times.append(result.timings_s.get("lanes", 0.0) + result.timings_s.get("route", 0.0))
+        # The geometry's own time: the rows (found beside the network), the lanes, the route.
+        stages = {**result.report["in_parallel_s"], **result.timings_s}
+        times.append(sum(stages.get(s, 0.0) for s in ("rows", "lanes", "route")))
         if not score.right:
             wrong.append(
                 f"{name} ({score.driven}/{score.labelled} driven, {score.invented} invented, "

@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the plan reader, shared with the test
 
 from gdal_masks import EXAMPLE, PlannedField, planned_field, write_scaled  # noqa: E402
 
-STAGES = ("read_mask", "waypoints", "lanes", "route", "write")
+STAGES = ("read_mask", "rows_and_waypoints", "lanes", "route", "write")
 
 
 # `headland plan` that tells its peak memory as it exits: the high-water mark of its own address

@@ -17,6 +17,7 @@ import json
 import shutil
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -29,12 +30,13 @@ from headland.edge.mask_io import DEFAULT_LIMITS, MaskLimits, read_header
 from headland.edge.scale import prepare
 from headland.edge.working import WorkingResolutionError, read_probe, read_working
 from headland.mission import files
+from headland.mission.clearance import RowOutline
 from headland.mission.headland_split import split_on_lanes
 from headland.mission.lane_mouths import refine_positions
-from headland.mission.lanes import find_lanes
+from headland.mission.lanes import FieldRows, field_rows, find_lanes
 from headland.mission.mission_items import fence_items, mission_items
 from headland.mission.preview import render_preview, write_preview
-from headland.mission.route import Leg, Route, plan_route
+from headland.mission.route import Leg, Route, plan_route, row_outline
 from headland.mission.rover import RoverConfig
 
 # The shipped model lies beside the training code; locating the file imports nothing from there.
@@ -137,19 +139,26 @@ def plan_mask(
     ground = working.ground
     rows, georef, m_per_px = ground.rows, ground.georef, ground.m_per_px
 
-    with _stage(timings, "waypoints"):
-        if getattr(detect, "in_file_pixels", False):
-            xy, labels = detect(rows, file_shape=working.file_shape)
-            xy = working.to_working(xy) if len(xy) else np.zeros((0, 2))
-        else:
-            xy, labels = detect(rows)
+    # The rows and the lanes between them come from the mask alone: they are found on a second
+    # core while the network runs (its pass lets go of the interpreter), and named by the
+    # waypoints after. Each job's own time is in the report beside the stages.
+    in_parallel: dict[str, float] = {}
+    with _stage(timings, "rows_and_waypoints"), ThreadPoolExecutor(1) as helper:
+        rows_job = helper.submit(_timed, in_parallel, "rows", _rows_and_outline, rows, m_per_px, rover)
+        with _stage(in_parallel, "waypoints"):
+            if getattr(detect, "in_file_pixels", False):
+                xy, labels = detect(rows, file_shape=working.file_shape)
+                xy = working.to_working(xy) if len(xy) else np.zeros((0, 2))
+            else:
+                xy, labels = detect(rows)
+        seen, outline = rows_job.result()
     if len(xy) > MAX_WAYPOINTS:
         raise PlanError(
             f"{mask_path}: {len(xy)} waypoints found, more than {MAX_WAYPOINTS}: "
             "this does not look like a crop-row mask at the trained scale"
         )
     with _stage(timings, "lanes"):
-        pairing = find_lanes(rows, xy, labels)
+        pairing = find_lanes(rows, xy, labels, seen)
         # Each waypoint's headland made consistent with the lanes, the waypoint at each lane end
         # put on its mouth: what ``headland evaluate`` scores as method "lanes". The detectors
         # give their strongest waypoints first, which is the one a lane end keeps.
@@ -167,7 +176,7 @@ def plan_mask(
             f"{len(xy)} waypoints marks a lane end: wrong model, or not a crop-row mask at its scale"
         )
     with _stage(timings, "route"):
-        route = plan_route(rows, pairing, m_per_px, rover)
+        route = plan_route(rows, pairing, m_per_px, rover, outline=outline)
 
     geodetic = georef.crs is not None
     with _stage(timings, "geodesy"):
@@ -218,7 +227,8 @@ def plan_mask(
         "free_width_cm": {str(k): round(v * 100, 1) for k, v in sorted(route.lane_width_m.items())},
         "rover": asdict(rover),
         "source": source or {},
-        "timings_s": timings,
+        "timings_s": timings,  # one after the other: their sum is the plan's time
+        "in_parallel_s": in_parallel,  # the two jobs of rows_and_waypoints, each on its own
     }
     _write_outputs(
         out_dir,
@@ -236,6 +246,20 @@ def plan_mask(
     )
     timings["write"] = report["timings_s"]["write"]
     return PlanResult(out_dir, route, report, timings)
+
+
+def _timed(timings: dict, name: str, job: Callable, *args):
+    with _stage(timings, name):
+        return job(*args)
+
+
+def _rows_and_outline(
+    rows: np.ndarray, m_per_px: float, rover: RoverConfig
+) -> tuple[FieldRows, RowOutline | None]:
+    """The mask's rows and unnamed lanes, and the rows' outline the route drives round (None
+    where no two rows stand side by side: nothing to plan)."""
+    seen = field_rows(rows)
+    return seen, row_outline(rows, seen, m_per_px, rover) if np.isfinite(seen.spacing_px) else None
 
 
 def _resampled_from(working) -> list[int] | None:

@@ -74,19 +74,46 @@ class LanePairing:
     row_width_px: float = 0.0  # mean width of a row
 
 
-def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePairing:
-    """Lanes of ``mask`` (bool, True = crop row), their headlands named by the waypoints."""
+@dataclass(frozen=True)
+class FieldRows:
+    """What the pixels alone tell of a field's lanes, before any waypoint: its rows, and the
+    stretches between neighbouring rows (as ((row a, row b), middle path)). Found from the mask
+    only, so the planner finds it while the network runs."""
+
+    rows: list[Row]
+    spacing_px: float  # median distance between neighbouring rows; NaN: no rows side by side
+    row_width_px: float  # mean width of a row
+    lane_paths: list  # every lane, seen from both of its rows
+    short_paths: list  # stretches too short to be a lane by their length alone
+
+
+def field_rows(mask: np.ndarray) -> FieldRows:
+    """The rows of ``mask`` (bool, True = crop row) and the lanes between them, unnamed."""
     mask = np.asarray(mask, bool)
-    xy = np.asarray(xy, float).reshape(-1, 2)
     pieces = row_pieces(mask)
     spacing = _spacing(find_rows(pieces, spacing_px=0.0), mask.shape)  # no gap bridged yet
     if not np.isfinite(spacing):
-        return LanePairing([], xy, spacing)
+        return FieldRows([], spacing, pieces.width_px, [], [])
     rows = find_rows(pieces, spacing)
     paths, short = _lane_paths(rows, mask.shape, spacing)
-    paths += _marked_at_both_ends(short, paths, xy, np.asarray(labels))
+    return FieldRows(rows, spacing, pieces.width_px, paths, short)
+
+
+def find_lanes(
+    mask: np.ndarray, xy: np.ndarray, labels: np.ndarray, found: FieldRows | None = None
+) -> LanePairing:
+    """Lanes of ``mask`` (bool, True = crop row), their headlands named by the waypoints;
+    ``found``: ``field_rows(mask)``, when already known."""
+    mask = np.asarray(mask, bool)
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    found = field_rows(mask) if found is None else found
+    rows, spacing = found.rows, found.spacing_px
+    if not np.isfinite(spacing):
+        return LanePairing([], xy, spacing)
+    labels = np.asarray(labels)
+    paths = found.lane_paths + _marked_at_both_ends(found.short_paths, found.lane_paths, xy, labels)
     lanes = _drawn_on_to_waypoints(_ordered(paths), xy, mask, spacing)
-    pairing = _named_by_waypoints(lanes, xy, np.asarray(labels), spacing)
+    pairing = _named_by_waypoints(lanes, xy, labels, spacing)
     # A waypoint that marks no lane end but stands at the mouth of a free strip between rows that
     # leads to no lane points at a lane the rows did not give; anywhere else it is a false detection.
     paths = cKDTree(np.concatenate([lane.path_px for lane in pairing.lanes])) if pairing.lanes else None
@@ -103,7 +130,7 @@ def find_lanes(mask: np.ndarray, xy: np.ndarray, labels: np.ndarray) -> LanePair
         unpaired_px=pairing.unpaired_px[near],
         stray_px=pairing.unpaired_px[~near],
         rows=rows,
-        row_width_px=pieces.width_px,
+        row_width_px=found.row_width_px,
     )
 
 

@@ -29,7 +29,7 @@ from headland.mission.lane_path import (
     smooth,
     threaded,
 )
-from headland.mission.lanes import STRIP_SPACINGS, LanePairing, lane_order, lanes_to_skip
+from headland.mission.lanes import STRIP_SPACINGS, FieldRows, LanePairing, lane_order, lanes_to_skip
 from headland.mission.rover import RoverConfig
 
 # Legs are checked at points this far apart: the distance to the smoothed rows dips less than
@@ -273,10 +273,25 @@ def _choose_start(pairing: LanePairing, order: list[int], rover: RoverConfig, ho
     return seq, side
 
 
+def row_outline(
+    rows: np.ndarray, found: FieldRows | LanePairing, m_per_px: float, rover: RoverConfig
+) -> RowOutline:
+    """The outline of the rows ``found`` in ``rows`` (bool mask, True = crop row), drawn out past
+    the mask over the headlands as far as the fence may lie: what ``plan_route`` drives round."""
+    margin_px = rover.fence_margin_m * (1.0 / m_per_px)
+    return RowOutline(found.rows, rows, found.row_width_px, found.spacing_px, pad_px=int(margin_px) + 4)
+
+
 def plan_route(
-    rows: np.ndarray, pairing: LanePairing, m_per_px: float, rover: RoverConfig, home_px=None
+    rows: np.ndarray,
+    pairing: LanePairing,
+    m_per_px: float,
+    rover: RoverConfig,
+    home_px=None,
+    outline: RowOutline | None = None,
 ) -> Route:
-    """The coverage route over the paired lanes of ``rows`` (bool mask, True = crop row)."""
+    """The coverage route over the paired lanes of ``rows`` (bool mask, True = crop row);
+    ``outline``: ``row_outline`` of the rows the pairing was found from, when already drawn."""
     px = 1.0 / m_per_px
     radius_px = rover.turning_radius_m * px
     half_width_px = rover.width_m / 2 * px
@@ -287,7 +302,7 @@ def plan_route(
     margin_px = rover.fence_margin_m * px
     reach_px = 2 * radius_px + 2 * spacing_px
     fence = field_fence(rows, margin_px, tolerance_px=max(0.25 * px, 1.0))
-    outline = RowOutline(pairing.rows, rows, pairing.row_width_px, spacing_px, pad_px=int(margin_px) + 4)
+    outline = row_outline(rows, pairing, m_per_px, rover) if outline is None else outline
     grid = _Field(rows, outline, half_width_px, fence)
     extra_px = 0.5 * px  # past the last row end, so the turn starts with the whole rover out
 

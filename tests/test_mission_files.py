@@ -18,6 +18,7 @@ from headland.mission.items import Command
 from headland.mission.lane_mouths import refine_positions
 from headland.mission.lanes import find_lanes
 from headland.mission.preview import render_preview
+from headland.mission.route import plan_route
 from headland.mission.rover import RoverConfig
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "vineyard.tif"
@@ -47,11 +48,28 @@ def test_the_plan_passes_its_checks_and_reports_them(planned):
     assert report["counts"]["lanes"] == len(field.waypoints) // 2
     assert report["route"]["length_m"] > report["route"]["lane_length_m"] > 0
     assert abs(report["row_spacing"]["m"] - 2.8) < 0.15
-    assert {"read_mask", "waypoints", "lanes", "route", "geodesy", "mission", "write"} <= set(
+    assert {"read_mask", "rows_and_waypoints", "lanes", "route", "geodesy", "mission", "write"} <= set(
         report["timings_s"]
     )
+    assert set(report["in_parallel_s"]) == {"rows", "waypoints"}
     preview = cv2.imread(str(result.out_dir / "preview.png"))
     assert preview is not None and preview.shape[0] > 400
+
+
+def test_the_rows_found_beside_the_network_give_the_plan_of_one_step_after_the_other(planned):
+    """``plan_mask`` finds the rows, their lanes and their outline on a second thread while the
+    network runs: the lanes and the route are those of finding everything in turn."""
+    result, field, rover = planned
+    pairing = find_lanes(field.mask, field.waypoints, field.labels)
+    route = plan_route(field.mask, pairing, result.route.m_per_px, rover)
+    assert [leg.kind for leg in result.route.legs] == [leg.kind for leg in route.legs]
+    assert all(
+        np.array_equal(a.points_px, b.points_px) for a, b in zip(result.route.legs, route.legs, strict=True)
+    )
+    assert result.route.lane_width_m == route.lane_width_m
+    assert {k: c.detail for k, c in result.route.checks.items()} == {
+        k: c.detail for k, c in route.checks.items()
+    }
 
 
 def test_the_preview_is_drawn_at_the_masks_pixels_never_larger(planned):
