@@ -77,8 +77,10 @@ def thin(image: np.ndarray) -> np.ndarray:
     # A stretch of row, not the blunt end of one that the skeleton stops a little short of: at
     # least LOST_ROW_WIDTHS row widths long (a row's width: its pixels per skeleton pixel).
     width = np.count_nonzero(mask) / max(np.count_nonzero(skeleton | found), 1)
-    _, piece, stats, _ = cv2.connectedComponentsWithStats(found.astype(np.uint8), connectivity=8)
-    long_enough = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= LOST_ROW_WIDTHS * width)
+    # (Each piece's size counted from its own pixels: OpenCV's statistics of every piece took
+    # eight times as long as finding the pieces.)
+    _, piece = cv2.connectedComponents(found.astype(np.uint8), connectivity=8)
+    long_enough = np.flatnonzero(np.bincount(piece[found]) >= LOST_ROW_WIDTHS * width)
     return skeleton | (np.isin(piece, long_enough[long_enough > 0]) & found)
 
 
