@@ -78,7 +78,8 @@ def layer_table(tf, model) -> tuple[list[dict], int]:
             continue
         kernel = tuple(layer.kernel.shape)
         for node in layer._inbound_nodes:
-            (inp,), out = node.input_tensors, node.outputs[0]
+            # Keras 3 lists a call's inputs; Keras 2 (TF 2.15 and older) gives the tensor itself.
+            inp, out = tf.nest.flatten(node.input_tensors)[0], tf.nest.flatten(node.outputs)[0]
             if isinstance(layer, layers.Conv2DTranspose):
                 macs = _count(inp.shape) * kernel[0] * kernel[1] * kernel[2]
             elif isinstance(layer, layers.Conv2D):
