@@ -37,7 +37,7 @@ _LAST: dict = {}
 @lru_cache(maxsize=4)
 def _window_and_band(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The spectrum's window, frequency grid and the band of row periods, for an h x w mask."""
-    window = np.outer(np.hanning(h), np.hanning(w)).astype(np.float32)
+    window = np.outer(np.hanning(h), np.hanning(w), out=np.empty((h, w), np.float32))  # no float64 copy
     fy = np.fft.fftfreq(h)[:, None]
     fx = np.fft.rfftfreq(w)[None, :]
     freq = np.hypot(fy, fx)
