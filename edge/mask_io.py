@@ -86,6 +86,10 @@ _GDAL_OPTIONS = {
     # nor picks up a stray .aux.xml, .msk or .ovr beside the mask.
     "GDAL_DISABLE_READDIR_ON_OPEN": "EMPTY_DIR",
     "GDAL_PAM_ENABLED": "NO",  # and writes no .aux.xml beside it
+    # A GeoTIFF's CRS as its GeoKeys define it. GDAL's default also looks the EPSG code up in the
+    # registry to compare the two: the same CRS for a consistent file (14 CRSs tried, UTM, national
+    # grids, Web Mercator, WGS84, PROJ strings), 5 ms more of the read of a one-shot plan.
+    "GTIFF_SRS_SOURCE": "GEOKEYS",
     # A cut-off JPEG is otherwise decoded with grey filling the missing part, and only a warning.
     "GDAL_ERROR_ON_LIBJPEG_WARNING": "TRUE",
     # Decoded blocks GDAL keeps (MB): by default 5 % of the memory, 325 MB in a decimated read of a
