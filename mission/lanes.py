@@ -83,8 +83,8 @@ class FieldRows:
     rows: list[Row]
     spacing_px: float  # median distance between neighbouring rows; NaN: no rows side by side
     row_width_px: float  # mean width of a row
-    lane_paths: list  # every lane, seen from both of its rows
-    short_paths: list  # stretches too short to be a lane by their length alone
+    lane_paths: list[tuple[tuple[int, int], np.ndarray]]  # every lane, seen from both of its rows
+    short_paths: list[tuple[tuple[int, int], np.ndarray]]  # too short to be a lane by length alone
 
 
 def field_rows(mask: np.ndarray) -> FieldRows:
