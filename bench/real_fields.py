@@ -14,9 +14,8 @@ than the rover, plans with such a lane (``rover_fits_lanes`` names it and its fr
 the geometry's time (the rows, found beside the network, the lanes and the route). ``--out``
 keeps each plan's folder (preview.png, report.json). ``--rotate`` and ``--scale`` plan every mask
 turned and resized, its labels moved with it (fields the planner was not tuned on, whose truth is
-known); ``--grow``
-plans every mask with its rows grown (or, negative, shrunk) by that many pixels a side, as a
-segmenter that draws canopies fuller or thinner would give it; ``--missing-vines N`` cuts N vines
+known); ``--grow`` plans every mask with its rows grown (or, negative, shrunk) by that many pixels
+a side, as a segmenter that draws canopies fuller or thinner would give it; ``--missing-vines N`` cuts N vines
 out of every mask's rows (discs 1 m across at random row pixels, the same ones every run), as a
 field with dead vines, or a segmenter that misses some, would give it; ``--specks N`` adds N specks
 of row (discs 0.45 m across) to every mask's free ground, at least 1 m from any row, as a segmenter's
