@@ -142,8 +142,11 @@ def threaded(rows: np.ndarray, points: np.ndarray, corridor_px: float) -> np.nda
 
 
 def _on_rows(rows: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Whether each point lies on a row pixel; past the mask's edge no row is known: free."""
+    h, w = rows.shape
     x, y = np.rint(points).astype(np.intp).T
-    return rows.ravel()[clipped_flat(x, y, rows.shape)]
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    return rows.ravel()[clipped_flat(x, y, rows.shape)] & inside
 
 
 def _stretches(on: np.ndarray, gap: int) -> list[tuple[int, int]]:
@@ -159,14 +162,21 @@ def _least_row_way(rows: np.ndarray, stretch: np.ndarray, corridor_px: float) ->
     the fewest row pixels, and of those the shortest."""
     h, w = rows.shape
     reach = int(np.ceil(corridor_px)) + 1
-    lo = np.maximum(np.floor(stretch.min(axis=0)).astype(int) - reach, 0)
-    hi = np.minimum(np.ceil(stretch.max(axis=0)).astype(int) + reach + 1, [w, h])
+    # The corridor's box, on the mask; and on past its edge as far as the stretch itself goes there
+    # (a way out beyond the mask's edge, where rows run to it), on ground no row is known on.
+    first, last = np.floor(stretch.min(axis=0)).astype(int), np.ceil(stretch.max(axis=0)).astype(int)
+    lo = np.minimum(np.maximum(first - reach, 0), first)
+    hi = np.maximum(np.minimum(last + reach + 1, [w, h]), last + 1)
     near = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
     cv2.polylines(near, [np.rint(stretch - lo).astype(np.int32)], False, 1, int(2 * corridor_px) | 1)
     start, goal = (np.rint(stretch[[0, -1]]).astype(int) - lo)[:, ::-1]
     near[tuple(start)] = near[tuple(goal)] = 1
     corridor = near.astype(bool)
-    graph, xy = pixel_graph(corridor, 1.0 + ROW_COST * rows[lo[1] : hi[1], lo[0] : hi[0]])
+    on_row = np.zeros(near.shape, bool)
+    (x0, y0), (x1, y1) = np.maximum(lo, 0), np.minimum(hi, [w, h])
+    if x1 > x0 and y1 > y0:
+        on_row[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]] = rows[y0:y1, x0:x1]
+    graph, xy = pixel_graph(corridor, 1.0 + ROW_COST * on_row)
     # A pixel's node: how many corridor pixels come before it in np.nonzero's (row-major) order.
     a, b = (int(np.count_nonzero(corridor.ravel()[: y * corridor.shape[1] + x])) for y, x in (start, goal))
     _, previous = dijkstra(graph, directed=False, indices=a, return_predecessors=True)

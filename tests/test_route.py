@@ -293,6 +293,21 @@ def test_a_path_over_rows_that_touch_is_led_where_it_crosses_the_fewest_row_pixe
     assert np.array_equal(threaded(rows, led, corridor_px=3.0), led)  # over no row: as it was
 
 
+def test_a_way_on_past_the_masks_edge_is_led_through_the_gap_and_reads_no_row_beyond_the_edge():
+    """Where rows run to the mask's edge, a way out of a lane goes on beyond it. Past the edge no row
+    is known: the way there is free ground, not the edge's row pixels read again (which led the way
+    to a pixel outside the search's box: an IndexError, or a chain wrapped round to the other side)."""
+    rows = np.zeros((40, 60), bool)
+    rows[10:16, :25] = rows[17:23, :25] = True  # two rows on to the left edge, a pixel-wide gap between
+    way = np.array([[20.0, 15.4], [-12.0, 15.4]])  # on the first row's edge, then out past the mask
+    assert px_over_rows(rows, way) > 20
+    led = threaded(rows, way, corridor_px=2.0)
+    assert np.array_equal(led[[0, -1]], way)
+    assert px_over_rows(rows, led) <= 2.0  # through the gap, off the rows but where it starts on one
+    rows[13:19, :3] = True  # the rows touch at the edge, across the way's line: crossed, no crash
+    assert np.array_equal(threaded(rows, way, corridor_px=2.0)[[0, -1]], way)
+
+
 def test_the_free_width_between_two_rows_is_their_edges_gap_and_none_past_their_ends():
     rows, xy, labels = _drawn_rows(spacing_px=14, width_px=4, count=3)
     pairing = find_lanes(rows, xy, labels)
