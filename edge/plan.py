@@ -20,6 +20,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,11 @@ DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "clusterway.onn
 
 # A 200-row field has 400 lane ends; thousands mean noise, and pairing them would take minutes.
 MAX_WAYPOINTS = 2000
+# Up to this many pixels the rows are found beside the network's pass, a larger field's after it:
+# what the rows job frees, interleaved with the network's memory, stays with the process. Peak
+# memory in turn / beside: 2.6 Mpx 488 / 533 MB, 5.8 Mpx 889 / 999 MB, 10.2 Mpx 1429 / 1578 MB,
+# past the daemon's MemoryMax (systemd/headland-edge.service), for 10-15 % of the plan's time.
+ROWS_BESIDE_NETWORK_PX = 4_000_000
 
 
 class PlanError(ValueError):
@@ -144,14 +150,15 @@ def plan_mask(
     # waypoints after. Each job's own time is in the report beside the stages.
     in_parallel: dict[str, float] = {}
     with _stage(timings, "rows_and_waypoints"), ThreadPoolExecutor(1) as helper:
-        rows_job = helper.submit(_timed, in_parallel, "rows", _rows_and_outline, rows, m_per_px, rover)
+        rows_job = partial(_timed, in_parallel, "rows", _rows_and_outline, rows, m_per_px, rover)
+        beside = helper.submit(rows_job) if rows.size <= ROWS_BESIDE_NETWORK_PX else None
         with _stage(in_parallel, "waypoints"):
             if getattr(detect, "in_file_pixels", False):
                 xy, labels = detect(rows, file_shape=working.file_shape)
                 xy = working.to_working(xy) if len(xy) else np.zeros((0, 2))
             else:
                 xy, labels = detect(rows)
-        seen, outline = rows_job.result()
+        seen, outline = beside.result() if beside else rows_job()
     if len(xy) > MAX_WAYPOINTS:
         raise PlanError(
             f"{mask_path}: {len(xy)} waypoints found, more than {MAX_WAYPOINTS}: "
@@ -177,6 +184,7 @@ def plan_mask(
         )
     with _stage(timings, "route"):
         route = plan_route(rows, pairing, m_per_px, rover, outline=outline)
+    del outline  # its rasters, the plan's largest arrays, are not kept through the writing
 
     geodetic = georef.crs is not None
     with _stage(timings, "geodesy"):
@@ -228,7 +236,7 @@ def plan_mask(
         "rover": asdict(rover),
         "source": source or {},
         "timings_s": timings,  # one after the other: their sum is the plan's time
-        "in_parallel_s": in_parallel,  # the two jobs of rows_and_waypoints, each on its own
+        "in_parallel_s": in_parallel,  # rows_and_waypoints' two jobs (in turn above ROWS_BESIDE_NETWORK_PX)
     }
     _write_outputs(
         out_dir,

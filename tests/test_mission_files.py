@@ -2,6 +2,7 @@
 
 import json
 import math
+import threading
 from pathlib import Path
 
 import cv2
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from pymavlink import mavwp
 
+from headland.edge import plan as edge_plan
 from headland.edge.georef import GeoTransformer
 from headland.edge.labelled import LabelledMask, read_waypoints
 from headland.edge.mask_io import read_mask
@@ -70,6 +72,32 @@ def test_the_rows_found_beside_the_network_give_the_plan_of_one_step_after_the_o
     assert {k: c.detail for k, c in result.route.checks.items()} == {
         k: c.detail for k, c in route.checks.items()
     }
+
+
+@pytest.mark.parametrize("beside_up_to_px", [0, 10**9])
+def test_the_rows_are_found_beside_the_network_up_to_a_size_and_after_it_above_the_same(
+    planned, tmp_path, monkeypatch, beside_up_to_px
+):
+    """Up to ROWS_BESIDE_NETWORK_PX the rows are found on a second thread while the network runs;
+    above it after the network's pass, on the plan's own thread (the two jobs' memory at once
+    would pass the daemon's limit). Either way the same plan."""
+    result, field, rover = planned
+    monkeypatch.setattr(edge_plan, "ROWS_BESIDE_NETWORK_PX", beside_up_to_px)
+    found_on = []
+    rows_and_outline = edge_plan._rows_and_outline
+    monkeypatch.setattr(
+        edge_plan,
+        "_rows_and_outline",
+        lambda *a: found_on.append(threading.current_thread()) or rows_and_outline(*a),
+    )
+    again = plan_mask(EXAMPLE, tmp_path / "vineyard", lambda rows: (field.waypoints, field.labels), rover)
+    assert (found_on == [threading.main_thread()]) == (beside_up_to_px == 0)
+    assert [leg.kind for leg in again.route.legs] == [leg.kind for leg in result.route.legs]
+    assert all(
+        np.array_equal(a.points_px, b.points_px)
+        for a, b in zip(again.route.legs, result.route.legs, strict=True)
+    )
+    assert set(again.report["in_parallel_s"]) == {"rows", "waypoints"}
 
 
 def test_the_preview_is_drawn_at_the_masks_pixels_never_larger(planned):
