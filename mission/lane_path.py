@@ -102,6 +102,13 @@ def draw_polyline(
     cv2.polylines(canvas, [line[keep].reshape(-1, 1, 2)], False, value, thickness)
 
 
+def on_a_row(rows: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Whether each pixel (x, y) is a row pixel of ``rows``; past the mask's edge no row is known."""
+    h, w = rows.shape
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    return rows.ravel()[clipped_flat(x, y, rows.shape)] & inside
+
+
 def row_beside(rows: np.ndarray, origin: np.ndarray, direction: np.ndarray, reach: float) -> bool:
     """Whether a row pixel lies within ``reach`` px of ``origin`` along ``direction``."""
     return bool(rows_beside(rows, origin, np.asarray(direction, float)[None], reach)[0])
@@ -109,13 +116,9 @@ def row_beside(rows: np.ndarray, origin: np.ndarray, direction: np.ndarray, reac
 
 def rows_beside(rows: np.ndarray, origin: np.ndarray, directions: np.ndarray, reach: float) -> np.ndarray:
     """``row_beside`` for each of ``directions`` (K, 2) from the one ``origin``."""
-    h, w = rows.shape
     t = np.arange(1.0, reach, 0.5)
     xy = np.rint(origin + t[None, :, None] * directions[:, None, :]).astype(np.intp)
-    x, y = xy[..., 0], xy[..., 1]
-    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
-    seen = rows.ravel()[clipped_flat(x, y, rows.shape)]
-    return np.logical_and(seen, inside).any(axis=1)
+    return on_a_row(rows, xy[..., 0], xy[..., 1]).any(axis=1)
 
 
 def threaded(rows: np.ndarray, points: np.ndarray, corridor_px: float) -> np.ndarray:
@@ -142,11 +145,8 @@ def threaded(rows: np.ndarray, points: np.ndarray, corridor_px: float) -> np.nda
 
 
 def _on_rows(rows: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Whether each point lies on a row pixel; past the mask's edge no row is known: free."""
-    h, w = rows.shape
     x, y = np.rint(points).astype(np.intp).T
-    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
-    return rows.ravel()[clipped_flat(x, y, rows.shape)] & inside
+    return on_a_row(rows, x, y)
 
 
 def _stretches(on: np.ndarray, gap: int) -> list[tuple[int, int]]:
